@@ -1,0 +1,69 @@
+use oodtool_sdk::{ConfigKey, PluginError};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IndexKind {
+    /// Exact search.
+    Flat,
+    /// Inverted file: approximate, for large reference sets.
+    Ivf,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KnnConfig {
+    pub k: usize,
+    pub index: IndexKind,
+    /// IVF cells; 0 picks about 4 sqrt(n).
+    pub nlist: usize,
+    pub nprobe: usize,
+}
+
+impl Default for KnnConfig {
+    fn default() -> Self {
+        KnnConfig {
+            k: 20,
+            index: IndexKind::Flat,
+            nlist: 0,
+            nprobe: 16,
+        }
+    }
+}
+
+impl KnnConfig {
+    pub fn validate(&self) -> Result<(), PluginError> {
+        if self.k == 0 {
+            return Err(PluginError::config("k", "must be at least 1"));
+        }
+        if self.k > 2048 {
+            return Err(PluginError::config(
+                "k",
+                "must be at most 2048 (FAISS limit)",
+            ));
+        }
+        if self.nprobe == 0 {
+            return Err(PluginError::config("nprobe", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    pub fn keys() -> Vec<ConfigKey> {
+        vec![
+            ConfigKey::new(
+                "k",
+                "integer",
+                "20",
+                "number of nearest reference successors averaged",
+            ),
+            ConfigKey::new(
+                "index",
+                "\"flat\" | \"ivf\"",
+                "\"flat\"",
+                "exact flat search, or an IVF index for large reference sets",
+            ),
+            ConfigKey::new("nlist", "integer", "0", "IVF cells (0: about 4 sqrt(n))"),
+            ConfigKey::new("nprobe", "integer", "16", "IVF cells visited per query"),
+        ]
+    }
+}

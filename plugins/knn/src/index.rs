@@ -1,0 +1,76 @@
+use faiss::index::{flat::FlatIndexImpl, ivf_flat::IVFFlatIndexImpl};
+use faiss::Index;
+use oodtool_sdk::PluginError;
+
+use crate::{IndexKind, KnnConfig};
+
+pub enum KnnIndex {
+    Flat(FlatIndexImpl),
+    Ivf(IVFFlatIndexImpl),
+}
+
+fn faiss_err(e: faiss::error::Error) -> PluginError {
+    PluginError::fit(format!("FAISS: {e}"))
+}
+
+impl KnnIndex {
+    pub fn build(
+        config: &KnnConfig,
+        dz: usize,
+        n: usize,
+        data: &[f32],
+    ) -> Result<Self, PluginError> {
+        let d = u32::try_from(dz).map_err(|_| PluginError::data("latent dimension too large"))?;
+        match config.index {
+            IndexKind::Flat => {
+                let mut index = FlatIndexImpl::new_l2(d).map_err(faiss_err)?;
+                index.add(data).map_err(faiss_err)?;
+                Ok(KnnIndex::Flat(index))
+            }
+            IndexKind::Ivf => {
+                let nlist = if config.nlist == 0 {
+                    ((n as f64).sqrt() * 4.0).round().max(1.0) as usize
+                } else {
+                    config.nlist
+                };
+                // FAISS's k-means wants about 39 points per centroid.
+                if nlist > n {
+                    return Err(PluginError::config(
+                        "nlist",
+                        format!("{nlist} cells for {n} reference transitions; use fewer cells"),
+                    ));
+                }
+                let quantizer = FlatIndexImpl::new_l2(d).map_err(faiss_err)?;
+                let mut index =
+                    IVFFlatIndexImpl::new_l2(quantizer, d, nlist as u32).map_err(faiss_err)?;
+                index.train(data).map_err(faiss_err)?;
+                index.add(data).map_err(faiss_err)?;
+                index.set_nprobe(config.nprobe.min(nlist) as u32);
+                Ok(KnnIndex::Ivf(index))
+            }
+        }
+    }
+
+    /// Squared distances of each query to its k nearest, row-major into `out`.
+    pub fn search(
+        &mut self,
+        queries: &[f32],
+        k: usize,
+        out: &mut Vec<f32>,
+    ) -> Result<(), PluginError> {
+        let result = match self {
+            KnnIndex::Flat(i) => i.search(queries, k),
+            KnnIndex::Ivf(i) => i.search(queries, k),
+        }
+        .map_err(|e| PluginError::score(format!("FAISS search: {e}")))?;
+        out.clear();
+        out.extend(result.distances.iter().zip(&result.labels).map(|(&d, l)| {
+            if l.is_none() {
+                f32::INFINITY
+            } else {
+                d
+            }
+        }));
+        Ok(())
+    }
+}

@@ -1,0 +1,143 @@
+//! The kNN surrogate: the mean Euclidean distance from a query's predicted
+//! successor `z_pred` to its `k` nearest reference successors, searched with
+//! FAISS (an exact flat index by default, IVF for large reference sets).
+//!
+//! The paper takes the neighbours among the calibration successors; here they
+//! are the training successors, so that the calibration split stays disjoint
+//! from the reference set and the conformal guarantee holds as stated.
+
+mod config;
+mod index;
+mod state;
+
+use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
+
+pub use config::{IndexKind, KnnConfig};
+use index::KnnIndex;
+
+pub struct KnnSurrogate {
+    config: KnnConfig,
+    fitted: Option<Fitted>,
+}
+
+struct Fitted {
+    dz: usize,
+    reference: Vec<f32>,
+    index: KnnIndex,
+    /// Reused between calls so that the hot path allocates nothing new
+    /// beyond what FAISS returns.
+    scratch: Vec<f32>,
+}
+
+impl KnnSurrogate {
+    fn build(&mut self, dz: usize, reference: Vec<f32>) -> Result<(), PluginError> {
+        let n = reference.len() / dz.max(1);
+        if n < self.config.k {
+            return Err(PluginError::data(format!(
+                "k = {} needs at least that many reference transitions; got {n}",
+                self.config.k
+            )));
+        }
+        let index = KnnIndex::build(&self.config, dz, n, &reference)?;
+        self.fitted = Some(Fitted {
+            dz,
+            reference,
+            index,
+            scratch: Vec::new(),
+        });
+        Ok(())
+    }
+
+    fn fitted(&mut self) -> Result<&mut Fitted, PluginError> {
+        self.fitted
+            .as_mut()
+            .ok_or_else(|| PluginError::score("the kNN surrogate has not been fitted"))
+    }
+}
+
+impl Surrogate for KnnSurrogate {
+    type Config = KnnConfig;
+
+    fn info() -> PluginInfo {
+        PluginInfo {
+            name: "knn".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            summary:
+                "mean Euclidean distance of z_pred to its k nearest training successors (FAISS)"
+                    .into(),
+            config_keys: KnnConfig::keys(),
+        }
+    }
+
+    fn new(config: KnnConfig) -> Result<Self, PluginError> {
+        config.validate()?;
+        Ok(KnnSurrogate {
+            config,
+            fitted: None,
+        })
+    }
+
+    fn config(&self) -> &KnnConfig {
+        &self.config
+    }
+
+    fn fit(
+        &mut self,
+        train: &Transitions<'_>,
+        ctx: &mut FitContext<'_>,
+    ) -> Result<(), PluginError> {
+        ctx.progress(0, 1, "building index");
+        self.build(train.dz(), train.z_pred().to_vec())?;
+        ctx.progress(1, 1, "index built");
+        Ok(())
+    }
+
+    fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError> {
+        let k = self.config.k;
+        let fitted = self.fitted()?;
+        if queries.dz() != fitted.dz {
+            return Err(PluginError::data(format!(
+                "queries have latent dimension {}, the reference set {}",
+                queries.dz(),
+                fitted.dz
+            )));
+        }
+        fitted
+            .index
+            .search(queries.z_pred(), k, &mut fitted.scratch)?;
+        for (i, slot) in out.iter_mut().enumerate() {
+            let row = &fitted.scratch[i * k..(i + 1) * k];
+            *slot = mean_distance(row);
+        }
+        Ok(())
+    }
+
+    fn save(&self) -> Result<Vec<u8>, PluginError> {
+        let fitted = self
+            .fitted
+            .as_ref()
+            .ok_or_else(|| PluginError::state("nothing to save: not fitted"))?;
+        Ok(state::encode(fitted.dz, &fitted.reference))
+    }
+
+    fn load(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
+        let (dz, reference) = state::decode(bytes)?;
+        self.build(dz, reference)
+    }
+}
+
+/// FAISS returns squared L2 distances, and marks a missing neighbour (an IVF
+/// probe that found fewer than k) with a negative label and a huge distance:
+/// such a query has no support and scores +inf.
+fn mean_distance(squared: &[f32]) -> f32 {
+    let mut sum = 0.0f64;
+    for &d in squared {
+        if !d.is_finite() || d >= f32::MAX {
+            return f32::INFINITY;
+        }
+        sum += f64::from(d.max(0.0)).sqrt();
+    }
+    (sum / squared.len() as f64) as f32
+}
+
+export_plugin!(KnnSurrogate);

@@ -1,0 +1,218 @@
+//! The glue `export_plugin!` instantiates for a [`Surrogate`]: every call is
+//! run under `catch_unwind`, so a panic becomes an error value instead of
+//! unwinding into the host (which would be undefined behaviour).
+
+use std::cell::RefCell;
+use std::panic::{self, AssertUnwindSafe};
+use std::sync::Once;
+
+use abi_stable::{
+    sabi_trait::TD_Opaque,
+    std_types::{RErr, ROk, RResult, RSlice, RSliceMut, RStr, RString, RVec},
+};
+
+use crate::abi::{
+    ConfigKeyFfi, ErrorFfi, PluginInfoFfi, PluginMod, PluginModRef, ProgressRef, SurrogateBox,
+    SurrogateFfi, SurrogateFfi_TO, TransitionsFfi,
+};
+use crate::{
+    parse_config, ErrorKind, FitContext, PluginError, ProgressSink, Surrogate, Transitions,
+};
+
+thread_local! {
+    static LAST_PANIC: RefCell<Option<String>> = const { RefCell::new(None) };
+}
+
+/// Replaces the default hook (which prints to stderr) with one that keeps the
+/// message and location for the error value: a library never prints.
+fn install_panic_hook() {
+    static HOOK: Once = Once::new();
+    HOOK.call_once(|| {
+        panic::set_hook(Box::new(|info| {
+            let payload = info.payload();
+            let msg = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "non-string panic payload".to_owned());
+            let location = info
+                .location()
+                .map(|l| format!(" at {}:{}", l.file(), l.line()))
+                .unwrap_or_default();
+            LAST_PANIC.with(|p| *p.borrow_mut() = Some(format!("{msg}{location}")));
+        }));
+    });
+}
+
+pub(crate) fn to_ffi(e: PluginError) -> ErrorFfi {
+    ErrorFfi {
+        kind: e.kind.code(),
+        message: e.message.into(),
+    }
+}
+
+pub(crate) fn from_ffi(e: ErrorFfi) -> PluginError {
+    PluginError::new(ErrorKind::from_code(e.kind), e.message.into_string())
+}
+
+fn guarded<R>(what: &str, f: impl FnOnce() -> Result<R, PluginError>) -> RResult<R, ErrorFfi> {
+    install_panic_hook();
+    match panic::catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(v)) => ROk(v),
+        Ok(Err(e)) => RErr(to_ffi(e)),
+        Err(_) => {
+            let detail = LAST_PANIC
+                .with(|p| p.borrow_mut().take())
+                .unwrap_or_else(|| "no message".to_owned());
+            RErr(to_ffi(PluginError::new(
+                ErrorKind::Panic,
+                format!("panic in {what}: {detail}"),
+            )))
+        }
+    }
+}
+
+fn view<'a>(t: &TransitionsFfi<'a>) -> Result<Transitions<'a>, PluginError> {
+    Transitions::new(
+        t.n,
+        t.dz,
+        t.du,
+        t.z.as_slice(),
+        t.u.as_slice(),
+        t.z_pred.as_slice(),
+    )
+}
+
+struct FfiProgress<'a>(ProgressRef<'a>);
+
+impl ProgressSink for FfiProgress<'_> {
+    fn report(&mut self, done: u64, total: u64, message: &str) {
+        self.0.report(done, total, RStr::from_str(message));
+    }
+    fn is_cancelled(&self) -> bool {
+        self.0.is_cancelled()
+    }
+}
+
+struct Exported<T>(T);
+
+impl<T: Surrogate> SurrogateFfi for Exported<T> {
+    fn fit(
+        &mut self,
+        train: TransitionsFfi<'_>,
+        seed: u64,
+        progress: ProgressRef<'_>,
+    ) -> RResult<(), ErrorFfi> {
+        guarded("fit", || {
+            let train = view(&train)?;
+            let mut sink = FfiProgress(progress);
+            let mut ctx = FitContext::new(seed, &mut sink);
+            self.0.fit(&train, &mut ctx)
+        })
+    }
+
+    fn score(
+        &mut self,
+        queries: TransitionsFfi<'_>,
+        mut out: RSliceMut<'_, f32>,
+    ) -> RResult<(), ErrorFfi> {
+        guarded("score", || {
+            let queries = view(&queries)?;
+            let out = out.as_mut_slice();
+            if out.len() != queries.len() {
+                return Err(PluginError::data(format!(
+                    "output buffer holds {} scores for {} queries",
+                    out.len(),
+                    queries.len()
+                )));
+            }
+            self.0.score(&queries, out)
+        })
+    }
+
+    fn save(&self) -> RResult<RVec<u8>, ErrorFfi> {
+        guarded("save", || self.0.save().map(RVec::from))
+    }
+
+    fn load(&mut self, state: RSlice<'_, u8>) -> RResult<(), ErrorFfi> {
+        guarded("load", || self.0.load(state.as_slice()))
+    }
+
+    fn config_json(&self) -> RResult<RString, ErrorFfi> {
+        guarded("config", || {
+            serde_json::to_string(self.0.config())
+                .map(RString::from)
+                .map_err(|e| PluginError::new(ErrorKind::Other, format!("config to JSON: {e}")))
+        })
+    }
+}
+
+extern "C" fn info_for<T: Surrogate>() -> RResult<PluginInfoFfi, ErrorFfi> {
+    guarded("info", || {
+        let info = T::info();
+        Ok(PluginInfoFfi {
+            name: info.name.into(),
+            version: info.version.into(),
+            summary: info.summary.into(),
+            config_keys: info
+                .config_keys
+                .into_iter()
+                .map(|k| ConfigKeyFfi {
+                    name: k.name.into(),
+                    ty: k.ty.into(),
+                    default_json: k.default.into(),
+                    meaning: k.meaning.into(),
+                })
+                .collect(),
+            sdk_version: crate::SDK_VERSION.into(),
+        })
+    })
+}
+
+extern "C" fn create_for<T: Surrogate>(config_json: RStr<'_>) -> RResult<SurrogateBox, ErrorFfi> {
+    guarded("create", || {
+        let config: T::Config = parse_config(config_json.as_str())?;
+        let surrogate = T::new(config)?;
+        Ok(SurrogateFfi_TO::from_value(Exported(surrogate), TD_Opaque))
+    })
+}
+
+/// The root module for `T`; `export_plugin!` exports it, and
+/// [`crate::testing`] uses it in-process.
+pub fn root_module_for<T: Surrogate>() -> PluginModRef {
+    use abi_stable::prefix_type::PrefixTypeTrait;
+    PluginMod {
+        info: info_for::<T>,
+        create: create_for::<T>,
+    }
+    .leak_into_prefix()
+}
+
+/// Exports a [`Surrogate`] implementation as an oodtool plugin.
+///
+/// Call it once, at the top level of a `cdylib` crate.
+#[macro_export]
+macro_rules! export_plugin {
+    ($ty:ty) => {
+        #[doc(hidden)]
+        fn __oodtool_root_module() -> $crate::abi::PluginModRef {
+            $crate::root_module_for::<$ty>()
+        }
+
+        #[doc(hidden)]
+        #[export_name = "_1as_0lib_1header_0root_bmodule_bloader"]
+        pub static __OODTOOL_LIB_HEADER: $crate::abi::__private::LibHeader = {
+            extern "C" fn erased() -> $crate::abi::__private::RootModuleResult {
+                $crate::abi::__private::__call_root_module_loader(__oodtool_root_module)
+            }
+            // SAFETY: `erased` returns the root module of type `PluginModRef`
+            // named here, as abi_stable's own `export_root_module` does.
+            unsafe {
+                $crate::abi::__private::LibHeader::from_constructor::<$crate::abi::PluginModRef>(
+                    erased,
+                    $crate::abi::__private::CheckTypeLayout::Yes,
+                )
+            }
+        };
+    };
+}

@@ -1,0 +1,56 @@
+//! # oodtool-sdk
+//!
+//! The plugin SDK of oodtool. An OOD surrogate is a shared library (a Rust
+//! `cdylib`) that implements [`Surrogate`] and exports it with
+//! [`export_plugin!`]. The host loads it through a stable ABI (built on
+//! `abi_stable`), checks the SDK version and the layout of every type that
+//! crosses the boundary, and talks to it through [`PluginLibrary`] and
+//! [`SurrogateInstance`].
+//!
+//! Plugin authors never write FFI: the macro generates the `extern "C"` glue,
+//! and every panic or error inside the plugin becomes a [`PluginError`] value
+//! on the host's side of the boundary.
+//!
+//! ```text
+//! use oodtool_sdk::{export_plugin, ConfigKey, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
+//!
+//! #[derive(serde::Serialize, serde::Deserialize, Default)]
+//! #[serde(deny_unknown_fields, default)]
+//! pub struct Config { /* keys */ }
+//!
+//! pub struct MySurrogate { /* fitted state */ }
+//!
+//! impl Surrogate for MySurrogate {
+//!     type Config = Config;
+//!     fn info() -> PluginInfo { /* name, version, config keys */ }
+//!     fn new(config: Config) -> Result<Self, PluginError> { /* validate */ }
+//!     /* config, fit, score, save, load */
+//! }
+//!
+//! export_plugin!(MySurrogate);
+//! ```
+//!
+//! [`testing::check_roundtrip`] runs a plugin through the real ABI in-process.
+
+pub mod abi;
+mod config;
+mod error;
+mod export;
+mod library;
+mod progress;
+mod surrogate;
+pub mod testing;
+mod transitions;
+
+pub use config::{parse_config, ConfigKey};
+pub use error::{ErrorKind, PluginError};
+pub use library::{LoadError, PluginLibrary, SurrogateInstance};
+pub use progress::{FitContext, NoProgress, ProgressSink};
+pub use surrogate::{PluginInfo, Surrogate};
+pub use transitions::Transitions;
+
+#[doc(hidden)]
+pub use export::root_module_for;
+
+/// The version of this SDK, as recorded by plugins built against it.
+pub const SDK_VERSION: &str = env!("CARGO_PKG_VERSION");
