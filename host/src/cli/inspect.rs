@@ -1,0 +1,74 @@
+use std::path::PathBuf;
+
+use clap::Args;
+use oodtool::detector::read_meta;
+use serde_json::json;
+
+/// Describe a detector: plugin, version, config, data hashes, calibration.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// Detector folder.
+    pub path: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: InspectArgs) -> anyhow::Result<()> {
+    let meta = read_meta(&args.path)?;
+    let thresholds = meta.thresholds()?;
+    if args.json {
+        let mut v = serde_json::to_value(&meta)?;
+        if let Some(cal) = v.get_mut("calibration").and_then(|c| c.as_object_mut()) {
+            cal.remove("scores");
+            cal.insert(
+                "thresholds".into(),
+                thresholds
+                    .iter()
+                    .map(|t| json!({"alpha": t.alpha.get(), "k": t.k, "tau": if t.tau.is_finite() { json!(t.tau) } else { json!(null) }}))
+                    .collect(),
+            );
+        }
+        return super::print_json(&v);
+    }
+    println!("detector   {}", args.path.display());
+    println!(
+        "format     {} v{} ({})",
+        meta.format, meta.schema_version, meta.created_by
+    );
+    println!(
+        "plugin     {} {} (oodtool-sdk {})",
+        meta.plugin.name, meta.plugin.version, meta.plugin.sdk_version
+    );
+    println!("config     {}", meta.config);
+    println!("dims       Dz = {}, Du = {}", meta.dz, meta.du);
+    println!(
+        "train      {} ({} transitions, sha256 {})",
+        meta.train.file, meta.train.n, meta.train.sha256
+    );
+    match &meta.model_sha256 {
+        Some(h) => println!("model      bound to world-model bundle sha256 {h}"),
+        None => println!(
+            "model      unbound (fitted on latent files, not through a world-model bundle)"
+        ),
+    }
+    println!(
+        "state      {} bytes, sha256 {}",
+        meta.state_bytes, meta.state_sha256
+    );
+    match &meta.calibration {
+        None => println!("calibration  none: run `oodtool calibrate`"),
+        Some(c) => {
+            println!(
+                "calibration  {} ({} transitions, sha256 {})",
+                c.data.file, c.data.n, c.data.sha256
+            );
+            for t in &thresholds {
+                println!(
+                    "  alpha {:<6} threshold {} (k = {} of n = {})",
+                    t.alpha, t.tau, t.k, t.n
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,85 @@
+mod calibrate;
+mod eval;
+mod fit;
+mod inspect;
+mod plugins;
+mod progress;
+mod score;
+mod split;
+mod synth;
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use oodtool::{DiscoveryOptions, Registry};
+
+/// Tells a planner when its learned world model is asked about a transition
+/// it has no support for.
+///
+/// Typical session: `oodtool split` a data set by episode, `oodtool fit` a
+/// surrogate on the training part, `oodtool calibrate` its threshold on the
+/// calibration part, then `oodtool score` or `oodtool eval` new transitions.
+///
+/// Exit codes: 0 success, 2 bad usage or bad input, 1 internal failure.
+#[derive(Debug, Parser)]
+#[command(name = "oodtool", version, about, long_about)]
+pub struct Cli {
+    #[command(flatten)]
+    pub plugins: PluginArgs,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Args)]
+pub struct PluginArgs {
+    /// Look for plugins in this folder first (repeatable). Then come
+    /// OODTOOL_PLUGIN_PATH, the per-user data folder, and the folder of the
+    /// executable.
+    #[arg(long, global = true, value_name = "DIR")]
+    pub plugin_dir: Vec<PathBuf>,
+    /// Load plugins even when the file or its folder is world-writable
+    /// (anyone could have replaced the code that runs inside your planner).
+    #[arg(long, global = true)]
+    pub allow_world_writable: bool,
+}
+
+impl PluginArgs {
+    pub fn registry(&self) -> Registry {
+        Registry::discover(&DiscoveryOptions {
+            plugin_dirs: self.plugin_dir.clone(),
+            allow_world_writable: self.allow_world_writable,
+            ..DiscoveryOptions::default()
+        })
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    Plugins(plugins::PluginsArgs),
+    Fit(fit::FitArgs),
+    Calibrate(calibrate::CalibrateArgs),
+    Score(score::ScoreArgs),
+    Eval(eval::EvalArgs),
+    Split(split::SplitArgs),
+    Inspect(inspect::InspectArgs),
+    Synth(synth::SynthArgs),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Plugins(a) => plugins::run(a, &cli.plugins),
+        Command::Fit(a) => fit::run(a, &cli.plugins),
+        Command::Calibrate(a) => calibrate::run(a, &cli.plugins),
+        Command::Score(a) => score::run(a, &cli.plugins),
+        Command::Eval(a) => eval::run(a, &cli.plugins),
+        Command::Split(a) => split::run(a),
+        Command::Inspect(a) => inspect::run(a),
+        Command::Synth(a) => synth::run(a),
+    }
+}
+
+/// Prints a value as pretty JSON on stdout.
+pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(value)?);
+    Ok(())
+}

@@ -1,0 +1,204 @@
+//! The detector artifact: a folder with `detector.json` (metadata, config,
+//! calibration scores) and `state.bin` (the plugin's fitted state).
+//! The format is documented in the README; `schema_version` changes when it
+//! does.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use oodtool_sdk::{PluginLibrary, SurrogateInstance};
+use serde::{Deserialize, Serialize};
+
+use crate::calibration::{Alpha, Calibration, Threshold};
+use crate::discovery::Registry;
+use crate::fileio::{sha256_bytes, write_atomic};
+use crate::{Error, Result};
+
+pub const SCHEMA_VERSION: u32 = 1;
+pub const FORMAT: &str = "oodtool-detector";
+pub const META_FILE: &str = "detector.json";
+pub const STATE_FILE: &str = "state.bin";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PluginRecord {
+    pub name: String,
+    pub version: String,
+    pub sdk_version: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DataRecord {
+    /// The file name as given, for people; the hash is what identifies it.
+    pub file: String,
+    pub sha256: String,
+    pub n: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationRecord {
+    pub data: DataRecord,
+    /// Alphas given to the calibrate call, in order; the first is the default.
+    pub alphas: Vec<f64>,
+    /// One score per calibration transition, in data order.
+    pub scores: Vec<f32>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    pub format: String,
+    pub schema_version: u32,
+    pub created_by: String,
+    pub plugin: PluginRecord,
+    pub config: serde_json::Value,
+    pub dz: usize,
+    pub du: usize,
+    pub seed: u64,
+    pub train: DataRecord,
+    /// sha256 of the world-model bundle the data was encoded with; `null`
+    /// for a detector fitted on latent files (unbound).
+    pub model_sha256: Option<String>,
+    pub state_sha256: String,
+    pub state_bytes: usize,
+    pub calibration: Option<CalibrationRecord>,
+}
+
+impl Meta {
+    pub fn calibration(&self) -> Result<Option<Calibration>> {
+        self.calibration
+            .as_ref()
+            .map(|c| Calibration::new(&c.scores))
+            .transpose()
+    }
+
+    /// Thresholds for each alpha of the last calibrate call.
+    pub fn thresholds(&self) -> Result<Vec<Threshold>> {
+        let (Some(rec), Some(cal)) = (&self.calibration, self.calibration()?) else {
+            return Ok(Vec::new());
+        };
+        rec.alphas
+            .iter()
+            .map(|&a| Ok(cal.threshold(Alpha::new(a)?)))
+            .collect()
+    }
+}
+
+fn meta_path(dir: &Path) -> PathBuf {
+    dir.join(META_FILE)
+}
+
+/// Writes both files into `dir` (a staging folder).
+pub fn write_new(dir: &Path, meta: &Meta, state: &[u8]) -> Result<()> {
+    write_atomic(&dir.join(STATE_FILE), |w| w.write_all(state))?;
+    write_meta(dir, meta)
+}
+
+pub fn write_meta(dir: &Path, meta: &Meta) -> Result<()> {
+    let json = serde_json::to_vec_pretty(meta).map_err(|e| Error::Internal(e.to_string()))?;
+    write_atomic(&meta_path(dir), |w| {
+        w.write_all(&json)?;
+        w.write_all(b"\n")
+    })
+}
+
+/// Reads `detector.json`, checking format and schema version.
+pub fn read_meta(dir: &Path) -> Result<Meta> {
+    let path = meta_path(dir);
+    if !dir.is_dir() {
+        return Err(Error::input(dir, "not a detector folder (no such folder)"));
+    }
+    let bytes = fs::read(&path)
+        .map_err(|e| Error::input(&path, format!("cannot read the detector metadata: {e}")))?;
+    let value: serde_json::Value = serde_json::from_slice(&bytes)
+        .map_err(|e| Error::input(&path, format!("not valid JSON: {e}")))?;
+    if value.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
+        return Err(Error::input(
+            &path,
+            "not an oodtool detector (`format` is not \"oodtool-detector\")",
+        ));
+    }
+    let version = value.get("schema_version").and_then(|v| v.as_u64());
+    if version != Some(u64::from(SCHEMA_VERSION)) {
+        return Err(Error::input(
+            &path,
+            format!(
+                "detector schema version {version:?}; this oodtool reads version {SCHEMA_VERSION}"
+            ),
+        ));
+    }
+    serde_json::from_value(value)
+        .map_err(|e| Error::input(&path, format!("malformed detector metadata: {e}")))
+}
+
+/// A detector opened for scoring: its metadata and a live plugin instance
+/// holding the fitted state.
+pub struct Detector {
+    pub dir: PathBuf,
+    pub meta: Meta,
+    pub instance: SurrogateInstance,
+    /// Set when the plugin's minor or patch version differs from the one
+    /// that fitted the detector.
+    pub version_note: Option<String>,
+}
+
+/// Same major version: loads, with a note if anything else differs.
+/// Another major: refused, naming both.
+pub fn check_plugin_version(recorded: &str, found: &str, name: &str) -> Result<Option<String>> {
+    let parse = |v: &str| {
+        semver::Version::parse(v)
+            .map_err(|e| Error::Internal(format!("plugin `{name}` version `{v}`: {e}")))
+    };
+    let (r, f) = (parse(recorded)?, parse(found)?);
+    if r.major != f.major {
+        return Err(Error::Usage(format!(
+            "the detector was fitted with plugin `{name}` {recorded}, but the plugin found is {found}: \
+             major versions differ, so its saved state cannot be trusted; refit with {found} or install {name} {}.x",
+            r.major
+        )));
+    }
+    Ok((r != f).then(|| format!("fitted with `{name}` {recorded}, scoring with {found}")))
+}
+
+impl Detector {
+    pub fn open(dir: &Path, registry: &Registry) -> Result<Detector> {
+        let meta = read_meta(dir)?;
+        let lib = registry.get(&meta.plugin.name)?;
+        Self::open_with(dir, meta, lib)
+    }
+
+    pub fn open_with(dir: &Path, meta: Meta, lib: &PluginLibrary) -> Result<Detector> {
+        let name = &meta.plugin.name;
+        let version_note = check_plugin_version(&meta.plugin.version, &lib.info().version, name)?;
+        let state_path = dir.join(STATE_FILE);
+        let state = fs::read(&state_path)
+            .map_err(|e| Error::input(&state_path, format!("cannot read the fitted state: {e}")))?;
+        if sha256_bytes(&state) != meta.state_sha256 {
+            return Err(Error::input(
+                &state_path,
+                "the fitted state does not match its recorded sha256 (corrupt or replaced)",
+            ));
+        }
+        let config =
+            serde_json::to_string(&meta.config).map_err(|e| Error::Internal(e.to_string()))?;
+        let mut instance = lib.create(&config).map_err(|e| Error::plugin(name, e))?;
+        instance.load(&state).map_err(|e| Error::plugin(name, e))?;
+        Ok(Detector {
+            dir: dir.to_owned(),
+            meta,
+            instance,
+            version_note,
+        })
+    }
+
+    /// The threshold at `alpha`, or at the default alpha of the last
+    /// calibrate call; `None` for an uncalibrated detector.
+    pub fn threshold(&self, alpha: Option<Alpha>) -> Result<Option<Threshold>> {
+        let Some(cal) = self.meta.calibration()? else {
+            return Ok(None);
+        };
+        let alpha = match alpha {
+            Some(a) => a,
+            None => Alpha::new(self.meta.calibration.as_ref().expect("calibrated").alphas[0])?,
+        };
+        Ok(Some(cal.threshold(alpha)))
+    }
+}

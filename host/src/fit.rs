@@ -1,0 +1,176 @@
+//! Fitting a detector and calibrating it.
+
+use std::path::{Path, PathBuf};
+
+use crate::calibration::{Alpha, Calibration, Threshold};
+use crate::data::TransitionSet;
+use crate::detector::{self, CalibrationRecord, DataRecord, Meta, PluginRecord};
+use crate::discovery::Registry;
+use crate::fileio::{sha256_bytes, sha256_file, StagedDir};
+use crate::progress::{PluginSink, Report};
+use crate::scoring::score_all;
+use crate::{Detector, Error, Result};
+
+/// Everything `oodtool fit` needs.
+#[derive(Debug, Clone)]
+pub struct FitRequest {
+    pub surrogate: String,
+    pub train: PathBuf,
+    pub out: PathBuf,
+    /// A JSON object; keys the plugin does not know are refused by it.
+    pub config: serde_json::Map<String, serde_json::Value>,
+    pub seed: u64,
+    pub force: bool,
+}
+
+/// Parses `key=value`: the value as JSON where it parses (`k=20` is a
+/// number, `index="ivf"` a string), as a plain string otherwise.
+pub fn parse_config_pair(pair: &str) -> Result<(String, serde_json::Value)> {
+    let (key, value) = pair
+        .split_once('=')
+        .ok_or_else(|| Error::Usage(format!("--config `{pair}`: expected key=value")))?;
+    let key = key.trim();
+    if key.is_empty() {
+        return Err(Error::Usage(format!("--config `{pair}`: empty key")));
+    }
+    let value =
+        serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.to_owned()));
+    Ok((key.to_owned(), value))
+}
+
+/// Reads `--config-file`: a JSON object.
+pub fn read_config_file(path: &Path) -> Result<serde_json::Map<String, serde_json::Value>> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    match serde_json::from_str(&text) {
+        Ok(serde_json::Value::Object(m)) => Ok(m),
+        Ok(_) => Err(Error::input(
+            path,
+            "the config file must hold a JSON object",
+        )),
+        Err(e) => Err(Error::input(path, format!("not valid JSON: {e}"))),
+    }
+}
+
+fn data_record(path: &Path, n: usize) -> Result<DataRecord> {
+    Ok(DataRecord {
+        file: path
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        sha256: sha256_file(path)?,
+        n,
+    })
+}
+
+pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result<Meta> {
+    let lib = registry.get(&req.surrogate)?;
+    let name = lib.info().name.clone();
+    // Fail on the config before reading a large file.
+    let config_json = serde_json::Value::Object(req.config.clone()).to_string();
+    let mut instance = lib
+        .create(&config_json)
+        .map_err(|e| Error::plugin(&name, e))?;
+    let staged = StagedDir::new(&req.out, req.force)?;
+
+    report.stage("reading training data", 0);
+    let train = TransitionSet::load(&req.train)?;
+    train.require_finite()?;
+    report.finish();
+
+    report.stage(&format!("fitting {name}"), 0);
+    instance
+        .fit(&train.view(), req.seed, &mut PluginSink(report))
+        .map_err(|e| Error::plugin(&name, e).with_path(&req.train))?;
+    report.finish();
+    let state = instance.save().map_err(|e| Error::plugin(&name, e))?;
+    let resolved = instance
+        .config_json()
+        .map_err(|e| Error::plugin(&name, e))?;
+    let meta = Meta {
+        format: detector::FORMAT.into(),
+        schema_version: detector::SCHEMA_VERSION,
+        created_by: format!("oodtool {}", env!("CARGO_PKG_VERSION")),
+        plugin: PluginRecord {
+            name: name.clone(),
+            version: lib.info().version.clone(),
+            sdk_version: lib.sdk_version().to_owned(),
+        },
+        config: serde_json::from_str(&resolved).map_err(|e| {
+            Error::Internal(format!(
+                "plugin `{name}` returned a config that is not JSON: {e}"
+            ))
+        })?,
+        dz: train.dz,
+        du: train.du,
+        seed: req.seed,
+        train: data_record(&req.train, train.n)?,
+        model_sha256: None,
+        state_sha256: sha256_bytes(&state),
+        state_bytes: state.len(),
+        calibration: None,
+    };
+    detector::write_new(staged.path(), &meta, &state)?;
+    staged.commit()?;
+    Ok(meta)
+}
+
+impl Error {
+    /// Plugin data errors during fit are about the training file: say which.
+    fn with_path(self, path: &Path) -> Error {
+        match self {
+            Error::Plugin { plugin, source } if source.kind == oodtool_sdk::ErrorKind::Data => {
+                Error::input(path, format!("plugin `{plugin}`: {}", source.message))
+            }
+            other => other,
+        }
+    }
+}
+
+/// What a calibrate call produced.
+#[derive(Debug, Clone)]
+pub struct Calibrated {
+    pub thresholds: Vec<Threshold>,
+    pub replaced: bool,
+    pub version_note: Option<String>,
+}
+
+pub fn calibrate(
+    dir: &Path,
+    data: &Path,
+    alphas: &[Alpha],
+    registry: &Registry,
+    report: &dyn Report,
+) -> Result<Calibrated> {
+    if alphas.is_empty() {
+        return Err(Error::Usage("give at least one --alpha".into()));
+    }
+    let mut det = Detector::open(dir, registry)?;
+    let set = TransitionSet::load(data)?;
+    set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
+    set.require_finite()?;
+    let scored = score_all(&mut det.instance, &set.view(), &vec![false; set.n], report);
+    if scored.failed_count() > 0 {
+        return Err(Error::Internal(format!(
+            "plugin `{}` could not score {} of {} calibration transitions ({}); refusing to calibrate on them",
+            det.meta.plugin.name,
+            scored.failed_count(),
+            set.n,
+            scored.first_error.unwrap_or_default()
+        )));
+    }
+    let cal = Calibration::new(&scored.scores)?;
+    let thresholds = alphas.iter().map(|&a| cal.threshold(a)).collect();
+    let replaced = det.meta.calibration.is_some();
+    det.meta.calibration = Some(CalibrationRecord {
+        data: data_record(data, set.n)?,
+        alphas: alphas.iter().map(|a| a.get()).collect(),
+        scores: scored.scores,
+    });
+    detector::write_meta(dir, &det.meta)?;
+    Ok(Calibrated {
+        thresholds,
+        replaced,
+        version_note: det.version_note,
+    })
+}
