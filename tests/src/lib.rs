@@ -1,0 +1,197 @@
+//! Helpers for the workspace tests: where the built binary and plugins are,
+//! the broken-on-purpose fixture plugins, and synthetic data files.
+//!
+//! The tests use what `cargo build --workspace` put in the target folder
+//! (the `oodtool` binary and the plugin cdylibs beside it); the fixtures are
+//! built on first use into `target/fixtures`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use ndarray::{Array1, Array2};
+use ndarray_npy::NpzWriter;
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+/// The profile folder the running test binary was built into (`target/debug`).
+pub fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let deps = exe.parent().expect("deps folder");
+    deps.parent().expect("profile folder").to_owned()
+}
+
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_owned()
+}
+
+fn built(path: PathBuf) -> PathBuf {
+    assert!(
+        path.exists(),
+        "{} is missing: run `cargo build --workspace` (the README's test command does) before the tests",
+        path.display()
+    );
+    path
+}
+
+pub fn oodtool_bin() -> PathBuf {
+    built(profile_dir().join(format!("oodtool{}", std::env::consts::EXE_SUFFIX)))
+}
+
+/// A plugin cdylib of this workspace, e.g. `oodtool_knn`.
+pub fn plugin_lib(crate_name: &str) -> PathBuf {
+    let d = std::env::consts::DLL_PREFIX;
+    let s = std::env::consts::DLL_SUFFIX;
+    built(profile_dir().join(format!("{d}{crate_name}{s}")))
+}
+
+/// Builds the fixture plugins (once per test process) and returns their folder.
+pub fn fixtures_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let root = workspace_root();
+        let target = root.join("target").join("fixtures");
+        let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+            .args(["build", "--quiet", "--manifest-path"])
+            .arg(root.join("tests/fixtures/Cargo.toml"))
+            .arg("--target-dir")
+            .arg(&target)
+            .status()
+            .expect("run cargo for the fixtures");
+        assert!(status.success(), "building the fixture plugins failed");
+        target.join("debug")
+    })
+}
+
+pub fn fixture_lib(crate_name: &str) -> PathBuf {
+    let d = std::env::consts::DLL_PREFIX;
+    let s = std::env::consts::DLL_SUFFIX;
+    fixtures_dir().join(format!("{d}{crate_name}{s}"))
+}
+
+/// Runs the oodtool binary in `cwd`, with only the given plugin folders
+/// (besides the one beside the binary) and no user folder of the machine's.
+pub fn oodtool(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(oodtool_bin())
+        .current_dir(cwd)
+        .args(args)
+        .env_remove("OODTOOL_PLUGIN_PATH")
+        .env("XDG_DATA_HOME", cwd.join(".no-user-plugins"))
+        .output()
+        .expect("run oodtool")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Latent transitions held in memory, row-major.
+#[derive(Debug, Clone)]
+pub struct Set {
+    pub n: usize,
+    pub dz: usize,
+    pub du: usize,
+    pub z: Vec<f32>,
+    pub u: Vec<f32>,
+    pub z_pred: Vec<f32>,
+}
+
+impl Set {
+    /// `z ~ N(mean, I)`, `u ~ N(0, I)`, `z_pred = 0.9 z + 0.1 u_0`.
+    pub fn gaussian(n: usize, dz: usize, du: usize, mean: f32, seed: u64) -> Set {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let z: Vec<f32> = (0..n * dz)
+            .map(|_| rng.sample::<f32, _>(StandardNormal) + mean)
+            .collect();
+        let u: Vec<f32> = (0..n * du)
+            .map(|_| rng.sample::<f32, _>(StandardNormal))
+            .collect();
+        let z_pred = (0..n * dz)
+            .map(|i| 0.9 * z[i] + 0.1 * u[(i / dz) * du])
+            .collect();
+        Set {
+            n,
+            dz,
+            du,
+            z,
+            u,
+            z_pred,
+        }
+    }
+
+    pub fn view(&self) -> oodtool_sdk::Transitions<'_> {
+        oodtool_sdk::Transitions::new(self.n, self.dz, self.du, &self.z, &self.u, &self.z_pred)
+            .unwrap()
+    }
+
+    pub fn write(&self, path: &Path) {
+        self.write_with(path, &[]);
+    }
+
+    /// Writes the set plus an `episode` key (10 steps an episode) and extra
+    /// integer arrays.
+    pub fn write_with(&self, path: &Path, extra: &[(&str, Vec<i64>)]) {
+        let mut npz = NpzWriter::new(std::fs::File::create(path).unwrap());
+        npz.add_array(
+            "z",
+            &Array2::from_shape_vec((self.n, self.dz), self.z.clone()).unwrap(),
+        )
+        .unwrap();
+        npz.add_array(
+            "u",
+            &Array2::from_shape_vec((self.n, self.du), self.u.clone()).unwrap(),
+        )
+        .unwrap();
+        npz.add_array(
+            "z_pred",
+            &Array2::from_shape_vec((self.n, self.dz), self.z_pred.clone()).unwrap(),
+        )
+        .unwrap();
+        npz.add_array(
+            "episode",
+            &Array1::from_iter((0..self.n as i64).map(|i| i / 10)),
+        )
+        .unwrap();
+        for (key, values) in extra {
+            npz.add_array(*key, &Array1::from(values.clone())).unwrap();
+        }
+        npz.finish().unwrap();
+    }
+
+    /// The rows `index`, in that order.
+    pub fn rows(&self, index: &[usize]) -> Set {
+        let pick = |v: &[f32], w: usize| {
+            index
+                .iter()
+                .flat_map(|&i| v[i * w..(i + 1) * w].to_vec())
+                .collect()
+        };
+        Set {
+            n: index.len(),
+            dz: self.dz,
+            du: self.du,
+            z: pick(&self.z, self.dz),
+            u: pick(&self.u, self.du),
+            z_pred: pick(&self.z_pred, self.dz),
+        }
+    }
+
+    pub fn concat(&self, other: &Set) -> Set {
+        let cat = |a: &[f32], b: &[f32]| a.iter().chain(b).copied().collect();
+        Set {
+            n: self.n + other.n,
+            dz: self.dz,
+            du: self.du,
+            z: cat(&self.z, &other.z),
+            u: cat(&self.u, &other.u),
+            z_pred: cat(&self.z_pred, &other.z_pred),
+        }
+    }
+}

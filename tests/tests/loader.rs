@@ -1,0 +1,236 @@
+//! Real plugins through the real loader: incompatible, broken, panicking and
+//! insecure plugins are each handled without taking the host down.
+
+use std::fs;
+use std::os::unix::fs::PermissionsExt;
+use std::path::Path;
+
+use oodtool::detector::check_plugin_version;
+use oodtool::discovery::{DiscoveryOptions, Registry, Status};
+use oodtool::scoring::score_all;
+use oodtool::NoReport;
+use oodtool_sdk::ErrorKind;
+use oodtool_tests::{fixture_lib, plugin_lib, Set};
+
+fn only(dir: &Path, allow_world_writable: bool) -> Registry {
+    Registry::discover(&DiscoveryOptions {
+        plugin_dirs: vec![dir.to_owned()],
+        env_path: Some(String::new()),
+        skip_user_dir: true,
+        skip_exe_dir: true,
+        allow_world_writable,
+    })
+}
+
+fn plugin_folder() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    fs::set_permissions(dir.path(), fs::Permissions::from_mode(0o755)).unwrap();
+    dir
+}
+
+fn status_of<'a>(reg: &'a Registry, file: &str) -> &'a Status {
+    &reg.entries
+        .iter()
+        .find(|e| e.path.file_name().unwrap() == file)
+        .unwrap_or_else(|| panic!("{file} not listed"))
+        .status
+}
+
+fn rejection(reg: &Registry, file: &str) -> String {
+    match status_of(reg, file) {
+        Status::Rejected(r) => r.clone(),
+        other => panic!("{file} should be rejected, is {other:?}"),
+    }
+}
+
+#[test]
+fn incompatible_and_foreign_libraries_are_listed_as_rejected_with_the_reason() {
+    let dir = plugin_folder();
+    for name in ["future_plugin", "not_a_plugin", "panicky_plugin"] {
+        fs::copy(fixture_lib(name), dir.path().join(format!("lib{name}.so"))).unwrap();
+    }
+    fs::write(dir.path().join("libgarbage.so"), b"this is not an ELF file").unwrap();
+    fs::copy(
+        plugin_lib("oodtool_knn"),
+        dir.path().join("liboodtool_knn.so"),
+    )
+    .unwrap();
+
+    let reg = only(dir.path(), false);
+    assert_eq!(reg.entries.len(), 5, "{:?}", reg.entries);
+
+    let future = rejection(&reg, "libfuture_plugin.so");
+    assert!(future.contains("SDK version mismatch"), "{future}");
+    assert!(
+        future.contains("1.0.0") && future.contains(oodtool_sdk::SDK_VERSION),
+        "{future}"
+    );
+
+    let foreign = rejection(&reg, "libnot_a_plugin.so");
+    assert!(foreign.contains("not an oodtool plugin"), "{foreign}");
+
+    let garbage = rejection(&reg, "libgarbage.so");
+    assert!(
+        garbage.contains("not a loadable shared library"),
+        "{garbage}"
+    );
+
+    // The run goes on: the good plugins next to the bad ones load.
+    assert_eq!(reg.get("knn").unwrap().info().name, "knn");
+    assert_eq!(reg.get("panicky").unwrap().info().version, "0.1.0");
+    let missing = reg.get("future").unwrap_err().to_string();
+    assert!(
+        missing.contains("libfuture_plugin.so rejected"),
+        "{missing}"
+    );
+}
+
+#[test]
+fn a_panic_in_score_is_an_error_and_the_affected_rows_fail_closed() {
+    let dir = plugin_folder();
+    fs::copy(
+        fixture_lib("panicky_plugin"),
+        dir.path().join("libpanicky.so"),
+    )
+    .unwrap();
+    let reg = only(dir.path(), false);
+    let lib = reg.get("panicky").unwrap();
+    let mut inst = lib.create("").unwrap();
+    let set = Set::gaussian(64, 3, 1, 0.0, 1);
+    inst.fit(&set.view(), 0, &mut oodtool_sdk::NoProgress)
+        .unwrap();
+
+    let mut out = vec![0.0; set.n];
+    let err = inst.score(&set.view(), &mut out).unwrap_err();
+    assert_eq!(err.kind, ErrorKind::Panic);
+    assert!(err.message.contains("deliberate panic"), "{err}");
+
+    let scored = score_all(&mut inst, &set.view(), &vec![false; set.n], &NoReport);
+    let mut panicking = 0;
+    for i in 0..set.n {
+        let z0 = set.z_pred[i * set.dz];
+        if z0 > 0.0 {
+            panicking += 1;
+            assert!(
+                scored.failed[i] && scored.scores[i] == f32::INFINITY,
+                "row {i}"
+            );
+        } else {
+            assert!(!scored.failed[i] && scored.scores[i].is_finite(), "row {i}");
+        }
+    }
+    assert!(panicking > 10 && panicking < set.n - 10);
+    assert_eq!(scored.plugin_failures, panicking);
+    // Still alive, and the instance still works on rows it can score.
+    let calm = set.rows(
+        &(0..set.n)
+            .filter(|&i| set.z_pred[i * set.dz] <= 0.0)
+            .collect::<Vec<_>>(),
+    );
+    let mut out = vec![0.0; calm.n];
+    inst.score(&calm.view(), &mut out).unwrap();
+}
+
+#[test]
+fn world_writable_plugins_are_refused_unless_allowed() {
+    let dir = plugin_folder();
+    let file = dir.path().join("liboodtool_knn.so");
+    fs::copy(plugin_lib("oodtool_knn"), &file).unwrap();
+    fs::set_permissions(&file, fs::Permissions::from_mode(0o666)).unwrap();
+    let reason = rejection(&only(dir.path(), false), "liboodtool_knn.so");
+    assert!(
+        reason.contains("world-writable") && reason.contains("--allow-world-writable"),
+        "{reason}"
+    );
+
+    fs::set_permissions(&file, fs::Permissions::from_mode(0o755)).unwrap();
+    fs::set_permissions(dir.path(), fs::Permissions::from_mode(0o777)).unwrap();
+    let reason = rejection(&only(dir.path(), false), "liboodtool_knn.so");
+    assert!(
+        reason.contains("folder") && reason.contains("world-writable"),
+        "{reason}"
+    );
+
+    assert!(only(dir.path(), true).get("knn").is_ok());
+    fs::set_permissions(dir.path(), fs::Permissions::from_mode(0o755)).unwrap();
+    assert!(only(dir.path(), false).get("knn").is_ok());
+}
+
+#[test]
+fn the_first_plugin_of_a_name_wins_and_later_ones_are_shadowed() {
+    let (a, b) = (plugin_folder(), plugin_folder());
+    fs::copy(
+        plugin_lib("oodtool_knn"),
+        a.path().join("liboodtool_knn.so"),
+    )
+    .unwrap();
+    fs::copy(plugin_lib("oodtool_knn"), b.path().join("libknn_copy.so")).unwrap();
+    let reg = Registry::discover(&DiscoveryOptions {
+        plugin_dirs: vec![a.path().to_owned(), b.path().to_owned()],
+        env_path: Some(String::new()),
+        skip_user_dir: true,
+        skip_exe_dir: true,
+        allow_world_writable: false,
+    });
+    assert!(matches!(
+        status_of(&reg, "liboodtool_knn.so"),
+        Status::Loaded(_)
+    ));
+    assert!(
+        matches!(status_of(&reg, "libknn_copy.so"), Status::Shadowed(p) if p.starts_with(a.path()))
+    );
+}
+
+#[test]
+fn plugin_path_env_is_searched_after_plugin_dirs() {
+    let (a, b) = (plugin_folder(), plugin_folder());
+    fs::copy(
+        plugin_lib("oodtool_knn"),
+        b.path().join("liboodtool_knn.so"),
+    )
+    .unwrap();
+    let env = std::env::join_paths([a.path(), b.path()])
+        .unwrap()
+        .into_string()
+        .unwrap();
+    let reg = Registry::discover(&DiscoveryOptions {
+        plugin_dirs: vec![],
+        env_path: Some(env),
+        skip_user_dir: true,
+        skip_exe_dir: true,
+        allow_world_writable: false,
+    });
+    let (entry, _) = reg.loaded().next().expect("knn via the env path");
+    assert_eq!(entry.origin, oodtool::discovery::Origin::EnvPath);
+}
+
+#[test]
+fn detector_plugin_versions_same_major_loads_other_major_is_refused() {
+    assert_eq!(check_plugin_version("1.0.0", "1.0.0", "knn").unwrap(), None);
+    let note = check_plugin_version("1.0.0", "1.3.1", "knn")
+        .unwrap()
+        .unwrap();
+    assert!(note.contains("1.0.0") && note.contains("1.3.1"), "{note}");
+    let err = check_plugin_version("1.2.0", "2.0.0", "knn")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("1.2.0") && err.contains("2.0.0"), "{err}");
+}
+
+#[test]
+fn knn_through_the_loaded_cdylib_reloads_with_identical_scores() {
+    let reg = only(&oodtool_tests::profile_dir(), false);
+    let lib = reg.get("knn").unwrap();
+    let train = Set::gaussian(500, 4, 2, 0.0, 3);
+    let queries = Set::gaussian(50, 4, 2, 0.5, 4);
+    let mut a = lib.create(r#"{"k": 7}"#).unwrap();
+    a.fit(&train.view(), 0, &mut oodtool_sdk::NoProgress)
+        .unwrap();
+    let mut sa = vec![0.0; 50];
+    a.score(&queries.view(), &mut sa).unwrap();
+    let mut b = lib.create(&a.config_json().unwrap()).unwrap();
+    b.load(&a.save().unwrap()).unwrap();
+    let mut sb = vec![0.0; 50];
+    b.score(&queries.view(), &mut sb).unwrap();
+    assert_eq!(sa, sb);
+}
