@@ -63,7 +63,7 @@ impl Threshold {
     /// A transition is OOD when its score exceeds tau, or when it could not
     /// be scored (a NaN compares as OOD).
     pub fn is_ood(&self, score: f32) -> bool {
-        !(score <= self.tau)
+        score.is_nan() || score > self.tau
     }
 }
 

@@ -7,6 +7,9 @@
 //! The `oodtool` binary is a thin layer over this library; a planner embeds
 //! the same [`Detector`] API.
 
+// A library never prints: output is the binary's business.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
+
 pub mod calibration;
 pub mod data;
 pub mod detector;

@@ -46,7 +46,7 @@ pub fn rate_above(scores: &[f32], tau: f32) -> f64 {
     if scores.is_empty() {
         return f64::NAN;
     }
-    scores.iter().filter(|&&s| !(s <= tau)).count() as f64 / scores.len() as f64
+    scores.iter().filter(|&&s| s.is_nan() || s > tau).count() as f64 / scores.len() as f64
 }
 
 #[cfg(test)]

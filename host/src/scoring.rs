@@ -102,8 +102,8 @@ pub fn score_all(
         }
         batch.clear();
     };
-    for i in 0..n {
-        if !skip[i] {
+    for (i, &skipped) in skip.iter().enumerate().take(n) {
+        if !skipped {
             batch.push(data, i);
         }
         if batch.rows.len() == BATCH || i + 1 == n {

@@ -32,6 +32,9 @@
 //!
 //! [`testing::check_roundtrip`] runs a plugin through the real ABI in-process.
 
+// A library never prints: output is the binary's business.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
+
 pub mod abi;
 mod config;
 mod error;

@@ -148,7 +148,7 @@ impl Surrogate for Mahalanobis {
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
             .collect();
-        if dz == 0 || values.len() != dz + dz * dz || state[8..].len() % 8 != 0 {
+        if dz == 0 || values.len() != dz + dz * dz {
             return Err(bad());
         }
         self.fitted = Some(Fitted {

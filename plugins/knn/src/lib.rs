@@ -6,6 +6,9 @@
 //! are the training successors, so that the calibration split stays disjoint
 //! from the reference set and the conformal guarantee holds as stated.
 
+// A library never prints: output is the binary's business.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
+
 mod config;
 mod index;
 mod state;

@@ -21,7 +21,7 @@ pub fn decode(bytes: &[u8]) -> Result<(usize, Vec<f32>), PluginError> {
     }
     let dz = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
     let body = &bytes[16..];
-    if dz == 0 || body.len() % (4 * dz) != 0 {
+    if dz == 0 || !body.len().is_multiple_of(4 * dz) {
         return Err(PluginError::state(format!(
             "kNN state is truncated: {} bytes do not hold whole rows of {dz} floats",
             body.len()
