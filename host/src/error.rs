@@ -37,6 +37,10 @@ pub enum Error {
 
     #[error("{0}")]
     Internal(String),
+
+    /// ONNX Runtime is missing, of the wrong version, or failed to start.
+    #[error("{0}")]
+    Runtime(String),
 }
 
 impl Error {
@@ -68,7 +72,7 @@ impl Error {
             Error::Plugin { source, .. } => {
                 matches!(source.kind, ErrorKind::Config | ErrorKind::Data)
             }
-            Error::Io { .. } | Error::Internal(_) => false,
+            Error::Io { .. } | Error::Internal(_) | Error::Runtime(_) => false,
         }
     }
 

@@ -41,6 +41,24 @@ pub fn write_atomic(
     })
 }
 
+/// Like [`write_atomic`], for writers that need a seekable file.
+pub fn write_atomic_file(
+    path: &Path,
+    write: impl FnOnce(&mut File) -> std::io::Result<()>,
+) -> Result<()> {
+    let tmp = sibling(path, "tmp");
+    let result = (|| {
+        let mut file = File::create(&tmp)?;
+        write(&mut file)?;
+        file.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        Error::io(path, "cannot write", e)
+    })
+}
+
 /// A folder being built beside its final place.
 pub struct StagedDir {
     tmp: PathBuf,

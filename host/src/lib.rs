@@ -16,7 +16,7 @@ pub mod detector;
 pub mod discovery;
 mod error;
 pub mod eval;
-mod fileio;
+pub(crate) mod fileio;
 pub mod fit;
 pub mod metrics;
 pub mod npz;
@@ -26,6 +26,7 @@ pub mod progress;
 pub mod scoring;
 pub mod split;
 pub mod synthetic;
+pub mod world_model;
 
 pub use calibration::{Alpha, Calibration};
 pub use data::TransitionSet;

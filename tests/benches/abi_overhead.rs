@@ -11,9 +11,8 @@ use std::time::{Duration, Instant};
 use criterion::{criterion_group, criterion_main, Criterion};
 use faiss::index::flat::FlatIndexImpl;
 use faiss::Index;
-use oodtool::discovery::{DiscoveryOptions, Registry};
 use oodtool_sdk::{NoProgress, SurrogateInstance};
-use oodtool_tests::{profile_dir, Set};
+use oodtool_tests::{profile_dir, registry_in, Set};
 
 const N_REF: usize = 100_000;
 const N_QUERY: usize = 1024;
@@ -40,13 +39,7 @@ fn setup() -> (FlatIndexImpl, SurrogateInstance, Set) {
     let queries = Set::gaussian(N_QUERY, DZ, 2, 0.2, 2);
     let mut index = FlatIndexImpl::new_l2(DZ as u32).unwrap();
     index.add(&reference.z_pred).unwrap();
-    let reg = Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![profile_dir()],
-        env_path: Some(String::new()),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
-    });
+    let reg = registry_in(&[&profile_dir()]);
     let lib = reg
         .get("knn")
         .expect("build the kNN plugin: cargo build --release -p oodtool-knn");

@@ -92,6 +92,17 @@ pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// The plugins in `dirs` only: no environment, user or executable folders.
+pub fn registry_in(dirs: &[&Path]) -> oodtool::Registry {
+    oodtool::Registry::discover(&oodtool::DiscoveryOptions {
+        plugin_dirs: dirs.iter().map(|d| d.to_path_buf()).collect(),
+        env_path: Some(String::new()),
+        skip_user_dir: true,
+        skip_exe_dir: true,
+        allow_world_writable: false,
+    })
+}
+
 /// Latent transitions held in memory, row-major.
 #[derive(Debug, Clone)]
 pub struct Set {

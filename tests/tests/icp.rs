@@ -3,21 +3,14 @@
 //! in [alpha - 1/(n+1), alpha], and the kNN detector separates a shifted set.
 //! Scores come from the real kNN plugin loaded from its cdylib.
 
-use oodtool::discovery::{DiscoveryOptions, Registry};
 use oodtool::metrics::auroc;
 use oodtool::{Alpha, Calibration};
 use oodtool_sdk::{NoProgress, SurrogateInstance};
-use oodtool_tests::{profile_dir, Set};
+use oodtool_tests::{profile_dir, registry_in, Set};
 use rand::{rngs::StdRng, seq::index::sample, SeedableRng};
 
 fn knn() -> SurrogateInstance {
-    let reg = Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![profile_dir()],
-        env_path: Some(String::new()),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
-    });
+    let reg = registry_in(&[&profile_dir()]);
     let mut inst = reg.get("knn").unwrap().create("").unwrap();
     inst.fit(
         &Set::gaussian(3000, 4, 2, 0.0, 10).view(),

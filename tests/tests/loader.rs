@@ -14,12 +14,19 @@ use oodtool_tests::{fixture_lib, plugin_lib, Set};
 
 fn only(dir: &Path, allow_world_writable: bool) -> Registry {
     Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![dir.to_owned()],
+        allow_world_writable,
+        ..opts(vec![dir.to_owned()])
+    })
+}
+
+fn opts(plugin_dirs: Vec<std::path::PathBuf>) -> DiscoveryOptions {
+    DiscoveryOptions {
+        plugin_dirs,
         env_path: Some(String::new()),
         skip_user_dir: true,
         skip_exe_dir: true,
-        allow_world_writable,
-    })
+        allow_world_writable: false,
+    }
 }
 
 fn plugin_folder() -> tempfile::TempDir {
@@ -165,13 +172,7 @@ fn the_first_plugin_of_a_name_wins_and_later_ones_are_shadowed() {
     )
     .unwrap();
     fs::copy(plugin_lib("oodtool_knn"), b.path().join("libknn_copy.so")).unwrap();
-    let reg = Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![a.path().to_owned(), b.path().to_owned()],
-        env_path: Some(String::new()),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
-    });
+    let reg = Registry::discover(&opts(vec![a.path().to_owned(), b.path().to_owned()]));
     assert!(matches!(
         status_of(&reg, "liboodtool_knn.so"),
         Status::Loaded(_)
@@ -194,11 +195,8 @@ fn plugin_path_env_is_searched_after_plugin_dirs() {
         .into_string()
         .unwrap();
     let reg = Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![],
         env_path: Some(env),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
+        ..opts(vec![])
     });
     let (entry, _) = reg.loaded().next().expect("knn via the env path");
     assert_eq!(entry.origin, oodtool::discovery::Origin::EnvPath);

@@ -1,10 +1,12 @@
 mod calibrate;
+mod encode;
 mod eval;
 mod fit;
 mod inspect;
 mod plugins;
 mod progress;
 mod score;
+mod sensitivity;
 mod split;
 mod synth;
 
@@ -62,6 +64,8 @@ pub enum Command {
     Eval(eval::EvalArgs),
     Split(split::SplitArgs),
     Inspect(inspect::InspectArgs),
+    Encode(encode::EncodeArgs),
+    Sensitivity(sensitivity::SensitivityArgs),
     Synth(synth::SynthArgs),
 }
 
@@ -74,6 +78,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => eval::run(a, &cli.plugins),
         Command::Split(a) => split::run(a),
         Command::Inspect(a) => inspect::run(a),
+        Command::Encode(a) => encode::run(a),
+        Command::Sensitivity(a) => sensitivity::run(a, &cli.plugins),
         Command::Synth(a) => synth::run(a),
     }
 }

@@ -1,0 +1,200 @@
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use oodtool::world_model::sensitivity::{check, Method, Quantiles, Request, SupportSpace};
+use oodtool::world_model::{Bundle, BundleOptions};
+use oodtool::TransitionSet;
+
+use super::{progress::Bars, PluginArgs};
+
+/// Check a world model's control sensitivity ||J_u F||_F^2 on its
+/// high-support transitions.
+///
+/// The high-support set is the beta fraction of samples with the smallest
+/// kNN score (mean distance to the k nearest other samples, by default in
+/// z_pred space, as the kNN surrogate scores). A model whose prediction
+/// barely moves with the control there hides OOD transitions from every
+/// surrogate; the report gives the norm's quantiles, the fraction below the
+/// margin g, and L_reg = mean(max(0, g - ||J||^2)) over that set, and a
+/// scale-free norm (divided by the latent's total variance) beside the raw
+/// one, since a model can meet the margin by stretching its latent space.
+///
+/// Derivatives come from the bundle's JVP graph, or from central finite
+/// differences of the dynamics (step 1e-3 of the control range, one-sided at
+/// a bound). --check-jvp compares the two and exits 1 when any sample
+/// disagrees beyond --tolerance.
+#[derive(Debug, Args)]
+pub struct SensitivityArgs {
+    #[arg(long, value_name = "DIR")]
+    pub model: PathBuf,
+    /// Latent transitions (.npz with z, u, z_pred), e.g. from `oodtool encode`.
+    #[arg(long, value_name = "NPZ")]
+    pub data: PathBuf,
+    #[arg(long, default_value_t = 0.3)]
+    pub beta: f64,
+    #[arg(long, default_value_t = 20)]
+    pub k: usize,
+    #[arg(long, default_value_t = 8.0)]
+    pub g: f64,
+    #[arg(long, default_value_t = 5)]
+    pub probes: usize,
+    #[arg(long, value_enum, default_value_t = MethodArg::Auto)]
+    pub method: MethodArg,
+    #[arg(long, value_enum, default_value_t = SpaceArg::ZPred)]
+    pub support_space: SpaceArg,
+    /// An integer per-sample key of the data (e.g. near/far): report the
+    /// high-support set's share of each value.
+    #[arg(long, value_name = "KEY")]
+    pub group: Option<String>,
+    #[arg(long)]
+    pub check_jvp: bool,
+    #[arg(long, default_value_t = 1e-3)]
+    pub tolerance: f64,
+    /// Seed of the Hutchinson probes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Per-sample values (.csv or .npz): index, norm2, scale_free, knn_score,
+    /// high_support, and fd_norm2 with --check-jvp.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum MethodArg {
+    Exact,
+    Hutchinson,
+    Auto,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SpaceArg {
+    ZPred,
+    Z,
+    Zu,
+}
+
+fn line(label: &str, q: &Quantiles) {
+    println!(
+        "{label:<28} min {:.4}  q05 {:.4}  median {:.4}  q95 {:.4}  max {:.4}  mean {:.4}",
+        q.min, q.q05, q.median, q.q95, q.max, q.mean
+    );
+}
+
+pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
+    if let Some(out) = &args.out {
+        if !matches!(
+            out.extension().and_then(|e| e.to_str()),
+            Some("csv" | "npz")
+        ) {
+            anyhow::bail!(oodtool::Error::Usage(format!(
+                "{}: use a .csv or .npz extension",
+                out.display()
+            )));
+        }
+    }
+    let mut bundle = Bundle::open(
+        &args.model,
+        BundleOptions {
+            intra_threads: args.threads,
+        },
+    )?;
+    let set = TransitionSet::load(&args.data)?;
+    let group = match &args.group {
+        Some(key) => Some(
+            oodtool::npz::Npz::open(&args.data)?
+                .vector_i64(key)?
+                .to_vec(),
+        ),
+        None => None,
+    };
+    let req = Request {
+        beta: args.beta,
+        k: args.k,
+        g: args.g,
+        probes: args.probes,
+        method: match args.method {
+            MethodArg::Exact => Method::Exact,
+            MethodArg::Hutchinson => Method::Hutchinson,
+            MethodArg::Auto => Method::Auto,
+        },
+        seed: args.seed,
+        support_space: match args.support_space {
+            SpaceArg::ZPred => SupportSpace::ZPred,
+            SpaceArg::Z => SupportSpace::Z,
+            SpaceArg::Zu => SupportSpace::Zu,
+        },
+        check_jvp: args.check_jvp,
+        tolerance: args.tolerance,
+    };
+    let (report, samples) = check(
+        &mut bundle,
+        &set,
+        group.as_deref(),
+        &req,
+        &plugins.registry(),
+        &Bars::new(),
+    )?;
+    if let Some(out) = &args.out {
+        samples.write(out)?;
+    }
+    if args.json {
+        super::print_json(&report)?;
+    } else {
+        println!(
+            "{} transitions; ||J_u F||_F^2 by {} ({} {}), high-support set: {} samples (beta = {}, k = {}, {:?} space)",
+            report.n,
+            report.derivative,
+            format!("{:?}", report.method).to_lowercase(),
+            if matches!(report.method, Method::Exact) { format!("over {} basis vectors", report.probes) } else { format!("with {} probes", report.probes) },
+            report.high_support_n,
+            report.beta,
+            report.k,
+            report.support_space
+        );
+        line("norm, all samples", &report.norm_all);
+        line("norm, high-support", &report.norm_high_support);
+        line("scale-free, all", &report.scale_free_all);
+        line("scale-free, high-support", &report.scale_free_high_support);
+        println!(
+            "latent total variance       {:.4}",
+            report.latent_total_variance
+        );
+        println!(
+            "high-support below g = {}   {:.4}",
+            report.g, report.fraction_high_support_below_g
+        );
+        println!("L_reg                       {:.6}", report.l_reg);
+        if let Some(groups) = &report.groups {
+            println!(
+                "\n{:>8} {:>22} {:>12}",
+                "group", "share of high-support", "share of all"
+            );
+            for g in groups {
+                println!(
+                    "{:>8} {:>22.4} {:>12.4}",
+                    g.value, g.share_high_support, g.share_all
+                );
+            }
+        }
+        if let Some(c) = &report.jvp_check {
+            println!(
+                "\nJVP vs finite differences: {} of {} samples disagree beyond {} (max relative error {:.2e})",
+                c.disagreeing, report.n, c.tolerance, c.max_relative_error
+            );
+        }
+    }
+    if let Some(c) = &report.jvp_check {
+        if c.disagreeing > 0 {
+            eprintln!(
+                "error: the JVP graph disagrees with finite differences on {} samples (worst: {:?}); control range of the disagreement: {:?}",
+                c.disagreeing, c.worst, c.control_range_of_disagreement
+            );
+            std::process::exit(1);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,276 @@
+//! `oodtool encode`: observations -> latent transitions
+//! `(z, u, z_pred, z_next, episode, t)`.
+//!
+//! `u[i]` is the control applied at `obs[i]`; the last step of an episode has
+//! no successor and yields no transition. Steps of one episode must be
+//! consecutive. Every other per-step array of the observation file passes
+//! through under its own key.
+
+use std::path::Path;
+
+use ndarray::{Array1, Array2, ArrayD};
+use ndarray_npy::NpzWriter;
+
+use super::bundle::{Bundle, ObsData};
+use super::manifest::Dtype;
+use crate::npz::{AnyArray, Npz};
+use crate::progress::Report;
+use crate::{Error, Result};
+
+/// Observations go through the graphs in batches of this many.
+pub const BATCH: usize = 1024;
+
+#[derive(Debug, Clone)]
+pub struct EncodeSummary {
+    pub steps: usize,
+    pub transitions: usize,
+    pub episodes: usize,
+    /// Transitions whose control lies outside the manifest's bounds.
+    pub out_of_bounds: usize,
+    pub passthrough: Vec<String>,
+}
+
+/// Latent transitions in memory.
+pub struct Encoded {
+    pub z: Vec<f32>,
+    pub u: Vec<f32>,
+    pub z_pred: Vec<f32>,
+    pub z_next: Vec<f32>,
+    pub episode: Vec<i64>,
+    pub t: Vec<i64>,
+    /// Rows of the observation file that became transitions.
+    pub rows: Vec<usize>,
+    pub summary: EncodeSummary,
+}
+
+enum ObsArray {
+    F32(ArrayD<f32>),
+    U8(ArrayD<u8>),
+}
+
+fn read_observations(npz: &mut Npz, bundle: &Bundle, n: usize) -> Result<Vec<ObsArray>> {
+    let path = npz.path().to_owned();
+    let mut out = Vec::new();
+    for o in &bundle.manifest.observations {
+        let array = match npz.any(&o.name)? {
+            AnyArray::F32(a) if o.dtype == Dtype::Float32 => ObsArray::F32(a),
+            AnyArray::U8(a) if o.dtype == Dtype::Uint8 => ObsArray::U8(a),
+            _ => {
+                return Err(Error::input(
+                    &path,
+                    format!(
+                        "observation `{}` has the wrong dtype: the bundle expects {:?}",
+                        o.name, o.dtype
+                    ),
+                ))
+            }
+        };
+        let shape = match &array {
+            ObsArray::F32(a) => a.shape().to_vec(),
+            ObsArray::U8(a) => a.shape().to_vec(),
+        };
+        let mut want = vec![n];
+        want.extend(&o.shape);
+        if shape != want {
+            return Err(Error::input(
+                &path,
+                format!("observation `{}` has shape {shape:?}, the bundle expects {want:?} (N = {n} steps)", o.name),
+            ));
+        }
+        out.push(array);
+    }
+    Ok(out)
+}
+
+/// Start row of each run of equal episode ids, refusing an id that comes back.
+fn episode_starts(path: &Path, episode: &[i64]) -> Result<Vec<usize>> {
+    let mut starts = vec![0];
+    let mut seen = std::collections::HashSet::new();
+    seen.insert(episode[0]);
+    for i in 1..episode.len() {
+        if episode[i] != episode[i - 1] {
+            if !seen.insert(episode[i]) {
+                return Err(Error::input(
+                    path,
+                    format!("steps of one episode must be consecutive: episode {} appears again at row {i}", episode[i]),
+                ));
+            }
+            starts.push(i);
+        }
+    }
+    Ok(starts)
+}
+
+pub fn encode_observations(
+    bundle: &mut Bundle,
+    obs_path: &Path,
+    report: &dyn Report,
+) -> Result<(Encoded, Npz)> {
+    let mut npz = Npz::open(obs_path)?;
+    let du = bundle.du();
+    let u_all = npz.matrix_f32("u")?;
+    let n = u_all.nrows();
+    if n == 0 {
+        return Err(Error::input(obs_path, "holds no steps (`u` is empty)"));
+    }
+    if u_all.ncols() != du {
+        return Err(Error::input(
+            obs_path,
+            format!(
+                "`u` has {} columns, the bundle's control has {du}",
+                u_all.ncols()
+            ),
+        ));
+    }
+    let episode = npz.vector_i64("episode")?.to_vec();
+    if episode.len() != n {
+        return Err(Error::input(
+            obs_path,
+            format!("`episode` has {} entries for {n} steps", episode.len()),
+        ));
+    }
+    let starts = episode_starts(obs_path, &episode)?;
+    let obs = read_observations(&mut npz, bundle, n)?;
+    let u_all: Vec<f32> = u_all.iter().copied().collect();
+
+    let dz = bundle.dz();
+    let mut z_all = Vec::with_capacity(n * dz);
+    report.stage("encoding", n as u64);
+    for start in (0..n).step_by(BATCH) {
+        let end = (start + BATCH).min(n);
+        let views: Vec<ObsData<'_>> = obs
+            .iter()
+            .zip(&bundle.manifest.observations)
+            .map(|(a, o)| {
+                let per: usize = o.shape.iter().product();
+                match a {
+                    ObsArray::F32(a) => ObsData::F32(
+                        &a.as_slice().expect("standard layout")[start * per..end * per],
+                    ),
+                    ObsArray::U8(a) => {
+                        ObsData::U8(&a.as_slice().expect("standard layout")[start * per..end * per])
+                    }
+                }
+            })
+            .collect();
+        z_all.extend(bundle.encode(end - start, &views)?);
+        report.position(end as u64, n as u64, "");
+    }
+    report.finish();
+
+    let rows: Vec<usize> = (0..n.saturating_sub(1))
+        .filter(|&i| episode[i + 1] == episode[i])
+        .collect();
+    if rows.is_empty() {
+        return Err(Error::input(
+            obs_path,
+            "no episode has two steps, so there is no transition to encode",
+        ));
+    }
+    let pick = |v: &[f32], w: usize, shift: usize| -> Vec<f32> {
+        rows.iter()
+            .flat_map(|&i| v[(i + shift) * w..(i + shift + 1) * w].iter().copied())
+            .collect()
+    };
+    let z = pick(&z_all, dz, 0);
+    let z_next = pick(&z_all, dz, 1);
+    let u = pick(&u_all, du, 0);
+    let mut z_pred = Vec::with_capacity(z.len());
+    report.stage("predicting", rows.len() as u64);
+    for start in (0..rows.len()).step_by(BATCH) {
+        let end = (start + BATCH).min(rows.len());
+        z_pred.extend(bundle.predict(
+            end - start,
+            &z[start * dz..end * dz],
+            &u[start * du..end * du],
+        )?);
+        report.position(end as u64, rows.len() as u64, "");
+    }
+    report.finish();
+
+    let c = &bundle.manifest.control;
+    let out_of_bounds = u
+        .chunks_exact(du)
+        .filter(|row| {
+            row.iter()
+                .enumerate()
+                .any(|(j, &x)| x < c.low[j] || x > c.high[j])
+        })
+        .count();
+    let mut start_of = vec![0usize; n];
+    for (k, &s) in starts.iter().enumerate() {
+        let end = starts.get(k + 1).copied().unwrap_or(n);
+        start_of[s..end].fill(s);
+    }
+    let used: Vec<&str> = bundle
+        .manifest
+        .observations
+        .iter()
+        .map(|o| o.name.as_str())
+        .chain(["u", "episode", "t"])
+        .collect();
+    let passthrough = npz
+        .names()
+        .iter()
+        .filter(|k| !used.contains(&k.as_str()))
+        .cloned()
+        .collect();
+    let summary = EncodeSummary {
+        steps: n,
+        transitions: rows.len(),
+        episodes: starts.len(),
+        out_of_bounds,
+        passthrough,
+    };
+    Ok((
+        Encoded {
+            z,
+            u,
+            z_pred,
+            z_next,
+            episode: rows.iter().map(|&i| episode[i]).collect(),
+            t: rows.iter().map(|&i| (i - start_of[i]) as i64).collect(),
+            rows,
+            summary,
+        },
+        npz,
+    ))
+}
+
+/// Encodes `obs_path` and writes the transitions to `out` atomically.
+pub fn encode_file(
+    bundle: &mut Bundle,
+    obs_path: &Path,
+    out: &Path,
+    report: &dyn Report,
+) -> Result<EncodeSummary> {
+    let (enc, mut npz) = encode_observations(bundle, obs_path, report)?;
+    let (dz, du, m) = (bundle.dz(), bundle.du(), enc.rows.len());
+    let mut extra = Vec::new();
+    for key in &enc.summary.passthrough {
+        let a = npz.any(key)?;
+        if a.rows() == enc.summary.steps {
+            extra.push((key.clone(), a.select_rows(&enc.rows)));
+        }
+    }
+    crate::fileio::write_atomic_file(out, |file| {
+        let e = |e: ndarray_npy::WriteNpzError| std::io::Error::other(e.to_string());
+        let mut w = NpzWriter::new(file);
+        let mat = |v: &[f32], cols: usize| {
+            Array2::from_shape_vec((m, cols), v.to_vec()).expect("rows x cols")
+        };
+        w.add_array("z", &mat(&enc.z, dz)).map_err(e)?;
+        w.add_array("u", &mat(&enc.u, du)).map_err(e)?;
+        w.add_array("z_pred", &mat(&enc.z_pred, dz)).map_err(e)?;
+        w.add_array("z_next", &mat(&enc.z_next, dz)).map_err(e)?;
+        w.add_array("episode", &Array1::from(enc.episode.clone()))
+            .map_err(e)?;
+        w.add_array("t", &Array1::from(enc.t.clone())).map_err(e)?;
+        for (key, a) in &extra {
+            a.write(&mut w, key).map_err(e)?;
+        }
+        w.finish().map_err(e)?;
+        Ok(())
+    })?;
+    Ok(enc.summary)
+}

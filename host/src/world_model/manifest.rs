@@ -1,0 +1,197 @@
+//! The world-model bundle manifest, `bundle.json`. Its format is documented
+//! in the README; `schema_version` changes when it does.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+pub const FORMAT: &str = "oodtool-world-model";
+pub const SCHEMA_VERSION: u32 = 1;
+pub const MANIFEST_FILE: &str = "bundle.json";
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Dtype {
+    Float32,
+    Uint8,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Observation {
+    pub name: String,
+    /// Per-step shape, without the batch dimension.
+    pub shape: Vec<usize>,
+    pub dtype: Dtype,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LatentPart {
+    pub name: String,
+    /// Per-sample shape, without the batch dimension; flattened row-major.
+    pub shape: Vec<usize>,
+}
+
+impl LatentPart {
+    pub fn size(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Control {
+    pub dim: usize,
+    pub low: Vec<f32>,
+    pub high: Vec<f32>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderKind {
+    Markov,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderGraph {
+    pub kind: EncoderKind,
+    pub file: String,
+    /// Observation name -> ONNX input name.
+    pub observation_inputs: BTreeMap<String, String>,
+    /// Latent part -> ONNX output name.
+    pub latent_outputs: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicsGraph {
+    pub file: String,
+    pub latent_inputs: BTreeMap<String, String>,
+    pub control_input: String,
+    pub latent_outputs: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JvpGraph {
+    pub file: String,
+    pub latent_inputs: BTreeMap<String, String>,
+    pub control_input: String,
+    /// The tangent direction v in control space.
+    pub tangent_input: String,
+    pub latent_outputs: BTreeMap<String, String>,
+    /// Latent part -> ONNX output holding that part of J_u F v.
+    pub tangent_outputs: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub format: String,
+    pub schema_version: u32,
+    pub name: String,
+    pub observations: Vec<Observation>,
+    /// Flattened and concatenated in this order into z.
+    pub latent: Vec<LatentPart>,
+    pub control: Control,
+    pub encoder: EncoderGraph,
+    pub dynamics: DynamicsGraph,
+    #[serde(default)]
+    pub jvp: Option<JvpGraph>,
+}
+
+impl Manifest {
+    pub fn read(dir: &Path) -> Result<Manifest> {
+        let path = dir.join(MANIFEST_FILE);
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| Error::input(&path, format!("cannot read the bundle manifest: {e}")))?;
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| Error::input(&path, format!("not valid JSON: {e}")))?;
+        if value.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
+            return Err(Error::input(
+                &path,
+                format!("not a world-model bundle (`format` is not \"{FORMAT}\")"),
+            ));
+        }
+        let version = value.get("schema_version").and_then(|v| v.as_u64());
+        if version != Some(u64::from(SCHEMA_VERSION)) {
+            return Err(Error::input(
+                &path,
+                format!("bundle schema version {version:?}; this oodtool reads version {SCHEMA_VERSION}"),
+            ));
+        }
+        let m: Manifest = serde_json::from_value(value)
+            .map_err(|e| Error::input(&path, format!("malformed manifest: {e}")))?;
+        m.check().map_err(|problem| Error::input(&path, problem))?;
+        Ok(m)
+    }
+
+    /// Consistency of the manifest with itself; the graphs are checked on load.
+    fn check(&self) -> std::result::Result<(), String> {
+        if self.latent.is_empty() {
+            return Err("`latent` declares no parts".into());
+        }
+        let c = &self.control;
+        if c.dim == 0 || c.low.len() != c.dim || c.high.len() != c.dim {
+            return Err(format!(
+                "`control`: dim {} with {} low and {} high bounds; give one bound of each per dimension",
+                c.dim,
+                c.low.len(),
+                c.high.len()
+            ));
+        }
+        if let Some(i) = (0..c.dim).find(|&i| !(c.low[i] < c.high[i])) {
+            return Err(format!(
+                "`control`: dimension {i} has low {} >= high {}",
+                c.low[i], c.high[i]
+            ));
+        }
+        let parts: Vec<&str> = self.latent.iter().map(|p| p.name.as_str()).collect();
+        let check_parts = |what: &str, map: &BTreeMap<String, String>| {
+            for p in &parts {
+                if !map.contains_key(*p) {
+                    return Err(format!("`{what}` does not map latent part `{p}`"));
+                }
+            }
+            if let Some(k) = map.keys().find(|k| !parts.contains(&k.as_str())) {
+                return Err(format!("`{what}` maps `{k}`, which is not a latent part"));
+            }
+            Ok(())
+        };
+        check_parts("encoder.latent_outputs", &self.encoder.latent_outputs)?;
+        for o in &self.observations {
+            if !self.encoder.observation_inputs.contains_key(&o.name) {
+                return Err(format!(
+                    "`encoder.observation_inputs` does not map observation `{}`",
+                    o.name
+                ));
+            }
+        }
+        check_parts("dynamics.latent_inputs", &self.dynamics.latent_inputs)?;
+        check_parts("dynamics.latent_outputs", &self.dynamics.latent_outputs)?;
+        if let Some(j) = &self.jvp {
+            check_parts("jvp.latent_inputs", &j.latent_inputs)?;
+            check_parts("jvp.latent_outputs", &j.latent_outputs)?;
+            check_parts("jvp.tangent_outputs", &j.tangent_outputs)?;
+        }
+        Ok(())
+    }
+
+    pub fn dz(&self) -> usize {
+        self.latent.iter().map(LatentPart::size).sum()
+    }
+
+    /// Files in manifest order: encoder, dynamics, jvp.
+    pub fn files(&self) -> Vec<&str> {
+        let mut f = vec![self.encoder.file.as_str(), self.dynamics.file.as_str()];
+        if let Some(j) = &self.jvp {
+            f.push(j.file.as_str());
+        }
+        f
+    }
+}

@@ -1,0 +1,11 @@
+//! World models exported to ONNX: bundles, encoding observations into
+//! latent transitions, and the control-sensitivity check.
+
+pub mod bundle;
+pub mod encode;
+pub mod manifest;
+pub mod runtime;
+pub mod sensitivity;
+
+pub use bundle::{Bundle, BundleOptions};
+pub use manifest::Manifest;

@@ -1,0 +1,567 @@
+//! The control-sensitivity check: per-sample ||J_u F||_F^2 on a set of
+//! latent transitions, the high-support set (the beta fraction with the
+//! smallest kNN score), and the regularizer's hinge L_reg = mean over that set
+//! of max(0, g - ||J_u F||_F^2).
+//!
+//! ||J_u F||_F^2 = sum_j ||J_u F e_j||^2 exactly over the control basis, or
+//! E_v ||J_u F v||^2 with v ~ N(0, I) (Hutchinson). Directional derivatives
+//! come from the bundle's JVP graph, or from finite differences of the
+//! dynamics graph when it has none.
+
+use rand::{rngs::StdRng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+
+use super::Bundle;
+use crate::progress::Report;
+use crate::{Error, Registry, Result, TransitionSet};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Exact,
+    Hutchinson,
+    /// Exact when Du <= probes, Hutchinson otherwise.
+    Auto,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SupportSpace {
+    ZPred,
+    Z,
+    Zu,
+}
+
+#[derive(Debug, Clone)]
+pub struct Request {
+    pub beta: f64,
+    pub k: usize,
+    pub g: f64,
+    pub probes: usize,
+    pub method: Method,
+    pub seed: u64,
+    pub support_space: SupportSpace,
+    /// Also compute finite differences and compare them with the JVP graph.
+    pub check_jvp: bool,
+    pub tolerance: f64,
+}
+
+impl Default for Request {
+    fn default() -> Self {
+        Request {
+            beta: 0.3,
+            k: 20,
+            g: 8.0,
+            probes: 5,
+            method: Method::Auto,
+            seed: 0,
+            support_space: SupportSpace::ZPred,
+            check_jvp: false,
+            tolerance: 1e-3,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Quantiles {
+    pub min: f64,
+    pub q05: f64,
+    pub q25: f64,
+    pub median: f64,
+    pub q75: f64,
+    pub q95: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Quantiles {
+    pub fn of(values: &[f64]) -> Quantiles {
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let x = p * (v.len() - 1) as f64;
+            let (lo, hi) = (x.floor() as usize, x.ceil() as usize);
+            v[lo] + (v[hi] - v[lo]) * (x - lo as f64)
+        };
+        Quantiles {
+            min: v[0],
+            q05: q(0.05),
+            q25: q(0.25),
+            median: q(0.5),
+            q75: q(0.75),
+            q95: q(0.95),
+            max: v[v.len() - 1],
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct GroupShare {
+    pub value: i64,
+    /// Fraction of the high-support set with this value.
+    pub share_high_support: f64,
+    /// Fraction of all samples with this value.
+    pub share_all: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct JvpCheck {
+    pub tolerance: f64,
+    pub disagreeing: usize,
+    pub max_relative_error: f64,
+    /// Up to 10 sample indices with the largest disagreement.
+    pub worst: Vec<usize>,
+    /// Per control dimension, the range of u over the disagreeing samples.
+    pub control_range_of_disagreement: Vec<(f32, f32)>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SensitivityReport {
+    pub n: usize,
+    pub method: Method,
+    pub probes: usize,
+    /// "jvp graph" or "finite differences".
+    pub derivative: String,
+    pub support_space: SupportSpace,
+    pub k: usize,
+    pub beta: f64,
+    pub g: f64,
+    pub high_support_n: usize,
+    pub norm_all: Quantiles,
+    pub norm_high_support: Quantiles,
+    /// Total variance of z over the data set; the scale-free norm is the
+    /// norm divided by it.
+    pub latent_total_variance: f64,
+    pub scale_free_all: Quantiles,
+    pub scale_free_high_support: Quantiles,
+    pub fraction_high_support_below_g: f64,
+    pub l_reg: f64,
+    pub groups: Option<Vec<GroupShare>>,
+    pub jvp_check: Option<JvpCheck>,
+}
+
+/// Per-sample values, for plotting.
+#[derive(Debug, Clone, Default)]
+pub struct Samples {
+    pub norm2: Vec<f64>,
+    pub scale_free: Vec<f64>,
+    pub knn_score: Vec<f32>,
+    pub high_support: Vec<bool>,
+    /// Exact finite-difference norms, with --check-jvp.
+    pub fd_norm2: Option<Vec<f64>>,
+}
+
+impl Samples {
+    /// Writes the per-sample values, atomically: `.csv` with columns
+    /// index,norm2,scale_free,knn_score,high_support[,fd_norm2], or `.npz`
+    /// with one array per column.
+    pub fn write(&self, path: &std::path::Path) -> Result<()> {
+        let n = self.norm2.len();
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("csv") => crate::fileio::write_atomic(path, |w| {
+                let fd = self.fd_norm2.is_some();
+                writeln!(
+                    w,
+                    "index,norm2,scale_free,knn_score,high_support{}",
+                    if fd { ",fd_norm2" } else { "" }
+                )?;
+                for i in 0..n {
+                    write!(
+                        w,
+                        "{i},{},{},{},{}",
+                        self.norm2[i],
+                        self.scale_free[i],
+                        self.knn_score[i],
+                        u8::from(self.high_support[i])
+                    )?;
+                    if let Some(f) = &self.fd_norm2 {
+                        write!(w, ",{}", f[i])?;
+                    }
+                    writeln!(w)?;
+                }
+                Ok(())
+            }),
+            Some("npz") => crate::fileio::write_atomic_file(path, |file| {
+                let e = |e: ndarray_npy::WriteNpzError| std::io::Error::other(e.to_string());
+                let mut w = ndarray_npy::NpzWriter::new(file);
+                w.add_array("norm2", &ndarray::Array1::from(self.norm2.clone()))
+                    .map_err(e)?;
+                w.add_array(
+                    "scale_free",
+                    &ndarray::Array1::from(self.scale_free.clone()),
+                )
+                .map_err(e)?;
+                w.add_array("knn_score", &ndarray::Array1::from(self.knn_score.clone()))
+                    .map_err(e)?;
+                w.add_array(
+                    "high_support",
+                    &ndarray::Array1::from_iter(self.high_support.iter().map(|&b| u8::from(b))),
+                )
+                .map_err(e)?;
+                if let Some(f) = &self.fd_norm2 {
+                    w.add_array("fd_norm2", &ndarray::Array1::from(f.clone()))
+                        .map_err(e)?;
+                }
+                w.finish().map_err(e)?;
+                Ok(())
+            }),
+            _ => Err(Error::Usage(format!(
+                "{}: use a .csv or .npz extension",
+                path.display()
+            ))),
+        }
+    }
+}
+
+const BATCH: usize = 1024;
+
+/// The directional derivative J_u F v for a batch, by JVP graph or finite
+/// differences. The step is relative to the control range; at a bound the
+/// difference is one-sided (second order) and stays inside the bounds.
+fn directional(
+    bundle: &mut Bundle,
+    use_jvp: bool,
+    n: usize,
+    z: &[f32],
+    u: &[f32],
+    v: &[f32],
+) -> Result<Vec<f32>> {
+    if use_jvp {
+        if let Some((_, t)) = bundle.jvp(n, z, u, v)? {
+            return Ok(t);
+        }
+    }
+    let c = bundle.manifest.control.clone();
+    let du = c.dim;
+    let h = 1e-3
+        * (0..du)
+            .map(|j| f64::from(c.high[j] - c.low[j]))
+            .sum::<f64>()
+        / du as f64;
+    let h = h as f32;
+    let shifted = |s: f32| -> Vec<f32> { u.iter().zip(v).map(|(a, b)| a + s * b).collect() };
+    let f_plus = bundle.predict(n, z, &shifted(h))?;
+    let f_minus = bundle.predict(n, z, &shifted(-h))?;
+    let dz = bundle.dz();
+    let mut out = vec![0.0f32; n * dz];
+    let outside = |i: usize, s: f32| {
+        (0..du).any(|j| {
+            let x = u[i * du + j] + s * v[i * du + j];
+            x > c.high[j] || x < c.low[j]
+        })
+    };
+    let mut one_sided: Vec<(usize, f32)> = Vec::new();
+    for i in 0..n {
+        match (outside(i, h), outside(i, -h)) {
+            (true, false) => one_sided.push((i, -1.0)),
+            (false, true) => one_sided.push((i, 1.0)),
+            _ => {
+                for d in 0..dz {
+                    out[i * dz + d] = (f_plus[i * dz + d] - f_minus[i * dz + d]) / (2.0 * h);
+                }
+            }
+        }
+    }
+    if !one_sided.is_empty() {
+        // (-3 F(u) + 4 F(u + s h v) - F(u + 2 s h v)) / (2 s h), rows at a bound only.
+        let idx: Vec<usize> = one_sided.iter().map(|(i, _)| *i).collect();
+        let rows = |a: &[f32], w: usize| -> Vec<f32> {
+            idx.iter()
+                .flat_map(|&i| a[i * w..(i + 1) * w].to_vec())
+                .collect()
+        };
+        let (zs, us, vs) = (rows(z, dz), rows(u, du), rows(v, du));
+        let step = |k: f32| -> Vec<f32> {
+            one_sided
+                .iter()
+                .enumerate()
+                .flat_map(|(r, (_, s))| (0..du).map(move |j| (r, j, *s)))
+                .map(|(r, j, s)| us[r * du + j] + k * s * h * vs[r * du + j])
+                .collect()
+        };
+        let m = idx.len();
+        let f0 = bundle.predict(m, &zs, &us)?;
+        let f1 = bundle.predict(m, &zs, &step(1.0))?;
+        let f2 = bundle.predict(m, &zs, &step(2.0))?;
+        for (r, (i, s)) in one_sided.iter().enumerate() {
+            for d in 0..dz {
+                let k = r * dz + d;
+                out[i * dz + d] = (-3.0 * f0[k] + 4.0 * f1[k] - f2[k]) / (2.0 * s * h);
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn norm2_rows(t: &[f32], dz: usize) -> impl Iterator<Item = f64> + '_ {
+    t.chunks_exact(dz)
+        .map(|r| r.iter().map(|x| f64::from(*x) * f64::from(*x)).sum())
+}
+
+/// Per-sample ||J_u F||_F^2 over the whole set, batch by batch.
+fn jacobian_norms(
+    bundle: &mut Bundle,
+    set: &TransitionSet,
+    use_jvp: bool,
+    exact: bool,
+    probes: usize,
+    seed: u64,
+    report: &dyn Report,
+) -> Result<Vec<f64>> {
+    let (n, dz, du) = (set.n, set.dz, set.du);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut norms = Vec::with_capacity(n);
+    report.stage(
+        if use_jvp {
+            "control Jacobian (JVP)"
+        } else {
+            "control Jacobian (finite differences)"
+        },
+        n as u64,
+    );
+    for start in (0..n).step_by(BATCH) {
+        let end = (start + BATCH).min(n);
+        let m = end - start;
+        let z = &set.z[start * dz..end * dz];
+        let u = &set.u[start * du..end * du];
+        let mut acc = vec![0.0f64; m];
+        let count = if exact { du } else { probes };
+        for p in 0..count {
+            let v: Vec<f32> = if exact {
+                (0..m * du)
+                    .map(|i| if i % du == p { 1.0 } else { 0.0 })
+                    .collect()
+            } else {
+                (0..m * du)
+                    .map(|_| StandardNormal.sample(&mut rng))
+                    .collect()
+            };
+            let t = directional(bundle, use_jvp, m, z, u, &v)?;
+            for (a, x) in acc.iter_mut().zip(norm2_rows(&t, dz)) {
+                *a += x;
+            }
+        }
+        let scale = if exact { 1.0 } else { 1.0 / probes as f64 };
+        norms.extend(acc.into_iter().map(|a| a * scale));
+        report.position(end as u64, n as u64, "");
+    }
+    report.finish();
+    Ok(norms)
+}
+
+/// Mean distance of each sample to its k nearest other samples in the
+/// support space, with the kNN plugin (FAISS) through the plugin ABI.
+fn knn_scores(
+    registry: &Registry,
+    set: &TransitionSet,
+    space: SupportSpace,
+    k: usize,
+) -> Result<Vec<f32>> {
+    let (n, dz, du) = (set.n, set.dz, set.du);
+    if n <= k + 1 {
+        return Err(Error::input(
+            &set.path,
+            format!("{n} transitions are too few for k = {k} nearest neighbours"),
+        ));
+    }
+    let (vectors, d): (Vec<f32>, usize) = match space {
+        SupportSpace::ZPred => (set.z_pred.clone(), dz),
+        SupportSpace::Z => (set.z.clone(), dz),
+        SupportSpace::Zu => (
+            (0..n)
+                .flat_map(|i| {
+                    set.z[i * dz..(i + 1) * dz]
+                        .iter()
+                        .chain(&set.u[i * du..(i + 1) * du])
+                        .copied()
+                        .collect::<Vec<_>>()
+                })
+                .collect(),
+            dz + du,
+        ),
+    };
+    let dummy = vec![0.0f32; n];
+    let view = oodtool_sdk::Transitions::new(n, d, 1, &vectors, &dummy, &vectors)
+        .map_err(|e| Error::Internal(e.to_string()))?;
+    let lib = registry.get("knn")?;
+    // Each sample finds itself first, at distance 0: ask for one more
+    // neighbour and rescale the mean to the k others.
+    let mut knn = lib
+        .create(&format!("{{\"k\": {}}}", k + 1))
+        .map_err(|e| Error::plugin("knn", e))?;
+    knn.fit(&view, 0, &mut oodtool_sdk::NoProgress)
+        .map_err(|e| Error::plugin("knn", e))?;
+    let mut scores = vec![0.0f32; n];
+    knn.score(&view, &mut scores)
+        .map_err(|e| Error::plugin("knn", e))?;
+    let rescale = (k + 1) as f32 / k as f32;
+    Ok(scores.into_iter().map(|s| s * rescale).collect())
+}
+
+/// Total variance (trace of the covariance) of the rows of `x`.
+fn total_variance(x: &[f32], d: usize) -> f64 {
+    let n = x.len() / d;
+    let mut total = 0.0;
+    for j in 0..d {
+        let col = x.iter().skip(j).step_by(d).map(|v| f64::from(*v));
+        let mean = col.clone().sum::<f64>() / n as f64;
+        total += col.map(|v| (v - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0);
+    }
+    total
+}
+
+pub fn check(
+    bundle: &mut Bundle,
+    set: &TransitionSet,
+    group: Option<&[i64]>,
+    req: &Request,
+    registry: &Registry,
+    report: &dyn Report,
+) -> Result<(SensitivityReport, Samples)> {
+    if !(req.beta > 0.0 && req.beta <= 1.0) {
+        return Err(Error::Usage(format!(
+            "--beta must lie in (0, 1], got {}",
+            req.beta
+        )));
+    }
+    if req.k == 0 || req.probes == 0 {
+        return Err(Error::Usage("--k and --probes must be at least 1".into()));
+    }
+    set.require_dims(
+        bundle.dz(),
+        bundle.du(),
+        &format!("the bundle {}", bundle.dir.display()),
+    )?;
+    set.require_finite()?;
+    let exact = match req.method {
+        Method::Exact => true,
+        Method::Hutchinson => false,
+        Method::Auto => set.du <= req.probes,
+    };
+    let use_jvp = bundle.has_jvp();
+    if req.check_jvp && !use_jvp {
+        return Err(Error::Usage(format!(
+            "--check-jvp needs a JVP graph; {} has none",
+            bundle.dir.display()
+        )));
+    }
+    let norm2 = jacobian_norms(bundle, set, use_jvp, exact, req.probes, req.seed, report)?;
+    let fd_norm2 = if req.check_jvp {
+        Some(jacobian_norms(
+            bundle, set, false, true, req.probes, req.seed, report,
+        )?)
+    } else {
+        None
+    };
+    let jvp_check = match (&fd_norm2, req.check_jvp) {
+        (Some(fd), true) => {
+            let exact_jvp = if exact {
+                norm2.clone()
+            } else {
+                jacobian_norms(bundle, set, true, true, req.probes, req.seed, report)?
+            };
+            Some(compare(&exact_jvp, fd, set, req.tolerance))
+        }
+        _ => None,
+    };
+
+    let knn = knn_scores(registry, set, req.support_space, req.k)?;
+    let n = set.n;
+    let m = ((req.beta * n as f64).round() as usize).clamp(1, n);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| knn[a].total_cmp(&knn[b]));
+    let mut high = vec![false; n];
+    for &i in &order[..m] {
+        high[i] = true;
+    }
+    let var = total_variance(&set.z, set.dz);
+    let scale_free: Vec<f64> = norm2.iter().map(|x| x / var).collect();
+    let pick = |v: &[f64]| -> Vec<f64> { (0..n).filter(|&i| high[i]).map(|i| v[i]).collect() };
+    let high_norm = pick(&norm2);
+    let l_reg = high_norm.iter().map(|x| (req.g - x).max(0.0)).sum::<f64>() / m as f64;
+    let below = high_norm.iter().filter(|&&x| x < req.g).count() as f64 / m as f64;
+    let groups = group.map(|g| {
+        let mut values: Vec<i64> = g.to_vec();
+        values.sort_unstable();
+        values.dedup();
+        values
+            .into_iter()
+            .map(|value| GroupShare {
+                value,
+                share_high_support: (0..n).filter(|&i| high[i] && g[i] == value).count() as f64
+                    / m as f64,
+                share_all: g.iter().filter(|&&x| x == value).count() as f64 / n as f64,
+            })
+            .collect()
+    });
+    let out = SensitivityReport {
+        n,
+        method: if exact {
+            Method::Exact
+        } else {
+            Method::Hutchinson
+        },
+        probes: if exact { set.du } else { req.probes },
+        derivative: if use_jvp {
+            "jvp graph".into()
+        } else {
+            "finite differences".into()
+        },
+        support_space: req.support_space,
+        k: req.k,
+        beta: req.beta,
+        g: req.g,
+        high_support_n: m,
+        norm_all: Quantiles::of(&norm2),
+        norm_high_support: Quantiles::of(&high_norm),
+        latent_total_variance: var,
+        scale_free_all: Quantiles::of(&scale_free),
+        scale_free_high_support: Quantiles::of(&pick(&scale_free)),
+        fraction_high_support_below_g: below,
+        l_reg,
+        groups,
+        jvp_check,
+    };
+    Ok((
+        out,
+        Samples {
+            norm2,
+            scale_free,
+            knn_score: knn,
+            high_support: high,
+            fd_norm2,
+        },
+    ))
+}
+
+fn compare(jvp: &[f64], fd: &[f64], set: &TransitionSet, tol: f64) -> JvpCheck {
+    let rel: Vec<f64> = jvp
+        .iter()
+        .zip(fd)
+        .map(|(a, b)| (a - b).abs() / a.abs().max(b.abs()).max(1e-12))
+        .collect();
+    let bad: Vec<usize> = (0..rel.len()).filter(|&i| rel[i] > tol).collect();
+    let mut worst = bad.clone();
+    worst.sort_by(|&a, &b| rel[b].total_cmp(&rel[a]));
+    worst.truncate(10);
+    let du = set.du;
+    let control_range_of_disagreement = (0..du)
+        .map(|j| {
+            bad.iter()
+                .map(|&i| set.u[i * du + j])
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), x| {
+                    (lo.min(x), hi.max(x))
+                })
+        })
+        .filter(|(lo, hi)| lo <= hi)
+        .collect();
+    JvpCheck {
+        tolerance: tol,
+        disagreeing: bad.len(),
+        max_relative_error: rel.iter().copied().fold(0.0, f64::max),
+        worst,
+        control_range_of_disagreement,
+    }
+}
