@@ -8,8 +8,12 @@ APT_PACKAGES := cmake g++ make pkg-config libopenblas-dev liblapack-dev
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 DEMO := target/demo
 OODTOOL := target/debug/oodtool
+# ONNX Runtime comes from the onnxruntime wheel on PyPI: the shared library
+# is unpacked from onnxruntime/capi/ into deps/onnxruntime/.
+ORT_VERSION := 1.31.1
+ORT_LIB := deps/onnxruntime/libonnxruntime.so
 
-.PHONY: deps build fixtures demo test lint bench
+.PHONY: deps build fixtures fixtures-models demo test lint bench
 
 deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -18,6 +22,28 @@ deps:
 	  $(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends $$missing; \
 	fi
 	@command -v $(CARGO) >/dev/null || { echo "cargo not found: install Rust with rustup (https://rustup.rs)"; exit 1; }
+	@$(MAKE) --no-print-directory $(ORT_LIB)
+
+$(ORT_LIB):
+	@command -v python3 >/dev/null || { echo "python3 with pip is needed to fetch the onnxruntime wheel"; exit 1; }
+	rm -rf deps/wheels && mkdir -p deps/wheels deps/onnxruntime
+	python3 -m pip download --quiet --no-deps --only-binary=:all: --implementation cp --python-version 3.11 \
+	  --platform manylinux_2_28_x86_64 onnxruntime==$(ORT_VERSION) -d deps/wheels
+	python3 -c "import glob, zipfile; z = zipfile.ZipFile(glob.glob('deps/wheels/onnxruntime-*.whl')[0]); \
+	  open('$(ORT_LIB).tmp', 'wb').write(z.read('onnxruntime/capi/libonnxruntime.so.$(ORT_VERSION)'))"
+	mv $(ORT_LIB).tmp $(ORT_LIB)
+	rm -rf deps/wheels
+
+# The Python environment for models/ (JAX, jax2onnx, onnxruntime); only
+# needed to rebuild the fixtures or run the Python reference benchmarks.
+PYENV := deps/pyenv
+$(PYENV)/bin/python: models/requirements.txt
+	python3 -m venv $(PYENV)
+	$(PYENV)/bin/pip install --quiet -r models/requirements.txt
+	touch $@
+
+fixtures-models: $(PYENV)/bin/python
+	$(PYENV)/bin/python models/make_fixtures.py
 
 # FAISS compiles from source on the first build (about 5 minutes on 2 cores).
 build: deps

@@ -160,6 +160,15 @@ impl Bundle {
             ));
         }
         let manifest = Manifest::read(dir)?;
+        for file in manifest.files() {
+            let path = dir.join(file);
+            if !path.is_file() {
+                return Err(Error::input(
+                    &path,
+                    "missing: the bundle manifest names this ONNX file but it does not exist",
+                ));
+            }
+        }
         let sha256 = bundle_hash(dir, &manifest)?;
         let encoder = session(dir, &manifest.encoder.file, opts)?;
         let dynamics = session(dir, &manifest.dynamics.file, opts)?;

@@ -145,7 +145,9 @@ impl Manifest {
                 c.high.len()
             ));
         }
-        if let Some(i) = (0..c.dim).find(|&i| !(c.low[i] < c.high[i])) {
+        if let Some(i) =
+            (0..c.dim).find(|&i| c.low[i].partial_cmp(&c.high[i]) != Some(std::cmp::Ordering::Less))
+        {
             return Err(format!(
                 "`control`: dimension {i} has low {} >= high {}",
                 c.low[i], c.high[i]

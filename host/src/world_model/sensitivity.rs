@@ -386,18 +386,16 @@ fn knn_scores(
     let view = oodtool_sdk::Transitions::new(n, d, 1, &vectors, &dummy, &vectors)
         .map_err(|e| Error::Internal(e.to_string()))?;
     let lib = registry.get("knn")?;
-    // Each sample finds itself first, at distance 0: ask for one more
-    // neighbour and rescale the mean to the k others.
+    // The plugin's own score, each sample left out of its neighbours.
     let mut knn = lib
-        .create(&format!("{{\"k\": {}}}", k + 1))
+        .create(&format!("{{\"k\": {k}, \"exclude_self\": true}}"))
         .map_err(|e| Error::plugin("knn", e))?;
     knn.fit(&view, 0, &mut oodtool_sdk::NoProgress)
         .map_err(|e| Error::plugin("knn", e))?;
     let mut scores = vec![0.0f32; n];
     knn.score(&view, &mut scores)
         .map_err(|e| Error::plugin("knn", e))?;
-    let rescale = (k + 1) as f32 / k as f32;
-    Ok(scores.into_iter().map(|s| s * rescale).collect())
+    Ok(scores)
 }
 
 /// Total variance (trace of the covariance) of the rows of `x`.

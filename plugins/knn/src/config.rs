@@ -18,6 +18,9 @@ pub struct KnnConfig {
     /// IVF cells; 0 picks about 4 sqrt(n).
     pub nlist: usize,
     pub nprobe: usize,
+    /// Query i is reference transition i (scoring the training set itself):
+    /// leave it out of its own neighbours.
+    pub exclude_self: bool,
 }
 
 impl Default for KnnConfig {
@@ -27,6 +30,7 @@ impl Default for KnnConfig {
             index: IndexKind::Flat,
             nlist: 0,
             nprobe: 16,
+            exclude_self: false,
         }
     }
 }
@@ -64,6 +68,12 @@ impl KnnConfig {
             ),
             ConfigKey::new("nlist", "integer", "0", "IVF cells (0: about 4 sqrt(n))"),
             ConfigKey::new("nprobe", "integer", "16", "IVF cells visited per query"),
+            ConfigKey::new(
+                "exclude_self",
+                "boolean",
+                "false",
+                "queries are the reference set itself: leave each one out of its own neighbours",
+            ),
         ]
     }
 }

@@ -51,12 +51,14 @@ impl KnnIndex {
         }
     }
 
-    /// Squared distances of each query to its k nearest, row-major into `out`.
+    /// Squared distances of each query to its k nearest, row-major into
+    /// `out`, and their reference indices (-1 for none) into `labels`.
     pub fn search(
         &mut self,
         queries: &[f32],
         k: usize,
         out: &mut Vec<f32>,
+        labels: &mut Vec<i64>,
     ) -> Result<(), PluginError> {
         let result = match self {
             KnnIndex::Flat(i) => i.search(queries, k),
@@ -71,6 +73,13 @@ impl KnnIndex {
                 d
             }
         }));
+        labels.clear();
+        labels.extend(
+            result
+                .labels
+                .iter()
+                .map(|l| l.get().map_or(-1, |v| v as i64)),
+        );
         Ok(())
     }
 }

@@ -30,6 +30,7 @@ struct Fitted {
     /// Reused between calls so that the hot path allocates nothing new
     /// beyond what FAISS returns.
     scratch: Vec<f32>,
+    labels: Vec<i64>,
 }
 
 impl KnnSurrogate {
@@ -47,6 +48,7 @@ impl KnnSurrogate {
             reference,
             index,
             scratch: Vec::new(),
+            labels: Vec::new(),
         });
         Ok(())
     }
@@ -96,7 +98,7 @@ impl Surrogate for KnnSurrogate {
     }
 
     fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError> {
-        let k = self.config.k;
+        let (k, exclude_self) = (self.config.k, self.config.exclude_self);
         let fitted = self.fitted()?;
         if queries.dz() != fitted.dz {
             return Err(PluginError::data(format!(
@@ -105,12 +107,34 @@ impl Surrogate for KnnSurrogate {
                 fitted.dz
             )));
         }
+        if !exclude_self {
+            fitted
+                .index
+                .search(queries.z_pred(), k, &mut fitted.scratch, &mut fitted.labels)?;
+            for (i, slot) in out.iter_mut().enumerate() {
+                *slot = mean_distance_skipping(&fitted.scratch[i * k..(i + 1) * k], usize::MAX);
+            }
+            return Ok(());
+        }
+        let n_ref = fitted.reference.len() / fitted.dz;
+        if queries.len() != n_ref {
+            return Err(PluginError::data(format!(
+                "exclude_self scores the reference set itself: {} queries for {n_ref} reference transitions",
+                queries.len()
+            )));
+        }
+        let w = k + 1;
         fitted
             .index
-            .search(queries.z_pred(), k, &mut fitted.scratch)?;
+            .search(queries.z_pred(), w, &mut fitted.scratch, &mut fitted.labels)?;
         for (i, slot) in out.iter_mut().enumerate() {
-            let row = &fitted.scratch[i * k..(i + 1) * k];
-            *slot = mean_distance(row);
+            let (d, l) = (
+                &fitted.scratch[i * w..(i + 1) * w],
+                &fitted.labels[i * w..(i + 1) * w],
+            );
+            // Drop the query's own entry, or the farthest if duplicates hid it.
+            let own = l.iter().position(|&x| x == i as i64).unwrap_or(k);
+            *slot = mean_distance_skipping(d, own);
         }
         Ok(())
     }
@@ -129,18 +153,25 @@ impl Surrogate for KnnSurrogate {
     }
 }
 
+/// The mean of the square roots of `squared`, leaving out entry `skip`.
+///
 /// FAISS returns squared L2 distances, and marks a missing neighbour (an IVF
 /// probe that found fewer than k) with a negative label and a huge distance:
 /// such a query has no support and scores +inf.
-fn mean_distance(squared: &[f32]) -> f32 {
+fn mean_distance_skipping(squared: &[f32], skip: usize) -> f32 {
     let mut sum = 0.0f64;
-    for &d in squared {
+    let mut count = 0usize;
+    for (j, &d) in squared.iter().enumerate() {
+        if j == skip {
+            continue;
+        }
         if !d.is_finite() || d >= f32::MAX {
             return f32::INFINITY;
         }
         sum += f64::from(d.max(0.0)).sqrt();
+        count += 1;
     }
-    (sum / squared.len() as f64) as f32
+    (sum / count as f64) as f32
 }
 
 export_plugin!(KnnSurrogate);

@@ -113,3 +113,31 @@ fn too_few_reference_points_is_a_data_error() {
     assert_eq!(e.kind, ErrorKind::Data);
     assert!(e.message.contains("k = 20"), "{e}");
 }
+
+#[test]
+fn exclude_self_leaves_each_reference_point_out_of_its_own_neighbours() {
+    let mut rng = StdRng::seed_from_u64(21);
+    let (n, dz, k) = (300, 6, 7);
+    let zp = gaussian(&mut rng, n * dz);
+    let u = vec![0.0; n];
+    let set = Transitions::new(n, dz, 1, &zp, &u, &zp).unwrap();
+    let rt = testing::check_roundtrip::<KnnSurrogate>(
+        &format!("{{\"k\": {k}, \"exclude_self\": true}}"),
+        &set,
+        &set,
+        0,
+    )
+    .unwrap();
+    for i in 0..n {
+        let others: Vec<f32> = (0..n)
+            .filter(|&j| j != i)
+            .flat_map(|j| zp[j * dz..(j + 1) * dz].to_vec())
+            .collect();
+        let want = brute_force(&others, set.z_pred_row(i), dz, k);
+        assert!(
+            (f64::from(rt.scores[i]) - want).abs() <= 1e-4 * want.max(1.0),
+            "row {i}: {} vs {want}",
+            rt.scores[i]
+        );
+    }
+}

@@ -1,0 +1,425 @@
+//! World-model bundles on the real ONNX Runtime, with the committed fixtures
+//! from models/make_fixtures.py.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use oodtool::world_model::encode::encode_file;
+use oodtool::world_model::sensitivity::{check, Method, Request};
+use oodtool::world_model::{Bundle, BundleOptions};
+use oodtool::{NoReport, TransitionSet};
+use oodtool_tests::{oodtool, profile_dir, registry_in, stderr, stdout, workspace_root};
+
+fn fixture(name: &str) -> PathBuf {
+    workspace_root().join("models/fixtures").join(name)
+}
+
+fn open(name: &str) -> Bundle {
+    Bundle::open(&fixture(name), BundleOptions::default()).unwrap()
+}
+
+fn encoded(name: &str, dir: &Path) -> TransitionSet {
+    let mut b = open(name);
+    let out = dir.join(format!("{name}.npz"));
+    encode_file(&mut b, &fixture(name).join("obs.npz"), &out, &NoReport).unwrap();
+    TransitionSet::load(&out).unwrap()
+}
+
+fn npz_f32(path: &Path, key: &str) -> Vec<f32> {
+    let mut r = ndarray_npy::NpzReader::new(fs::File::open(path).unwrap()).unwrap();
+    let a: ndarray::ArrayD<f32> = r.by_name(key).unwrap();
+    a.iter().copied().collect()
+}
+
+fn run(
+    name: &str,
+    set: &TransitionSet,
+    req: &Request,
+) -> (
+    oodtool::world_model::sensitivity::SensitivityReport,
+    oodtool::world_model::sensitivity::Samples,
+) {
+    let mut b = open(name);
+    check(
+        &mut b,
+        set,
+        None,
+        req,
+        &registry_in(&[&profile_dir()]),
+        &NoReport,
+    )
+    .unwrap()
+}
+
+#[test]
+fn encode_matches_the_jax_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["linear", "mlp"] {
+        let set = encoded(name, dir.path());
+        let reference = fixture(name).join("reference.npz");
+        for (key, ours) in [("z", &set.z), ("u", &set.u), ("z_pred", &set.z_pred)] {
+            let want = npz_f32(&reference, key);
+            assert_eq!(ours.len(), want.len(), "{name} {key}");
+            let worst = ours
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{name} {key}: max difference {worst}");
+        }
+        let z_next = npz_f32(&dir.path().join(format!("{name}.npz")), "z_next");
+        let want = npz_f32(&reference, "z_next");
+        assert!(z_next.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-5));
+        // 12 episodes of 15 steps: 14 transitions each.
+        assert_eq!(set.n, 12 * 14);
+        assert_eq!(set.episode.as_ref().unwrap()[14], 1);
+    }
+}
+
+#[test]
+fn exact_norm_on_the_linear_model_is_the_frobenius_norm_of_b() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded("linear", dir.path());
+    let b2 = f64::from(npz_f32(&fixture("linear").join("b_frobenius.npz"), "b_norm2")[0]);
+    let (report, samples) = run(
+        "linear",
+        &set,
+        &Request {
+            method: Method::Exact,
+            k: 5,
+            ..Request::default()
+        },
+    );
+    assert_eq!(report.derivative, "jvp graph");
+    for (i, n) in samples.norm2.iter().enumerate() {
+        assert!(
+            ((n - b2) / b2).abs() < 1e-5,
+            "sample {i}: {n} vs ||B||^2 = {b2}"
+        );
+    }
+}
+
+#[test]
+fn hutchinson_converges_to_the_exact_norm_like_one_over_sqrt_p() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded("linear", dir.path());
+    let b2 = f64::from(npz_f32(&fixture("linear").join("b_frobenius.npz"), "b_norm2")[0]);
+    let mut errors = Vec::new();
+    for probes in [2usize, 8, 32, 128] {
+        // Each sample draws its own probes: 168 samples x 4 seeds of estimates.
+        let mut sq = 0.0;
+        let mut count = 0.0;
+        for seed in 0..4 {
+            let req = Request {
+                method: Method::Hutchinson,
+                probes,
+                seed,
+                k: 5,
+                ..Request::default()
+            };
+            let (_, s) = run("linear", &set, &req);
+            for n in &s.norm2 {
+                sq += ((n - b2) / b2).powi(2);
+                count += 1.0;
+            }
+        }
+        errors.push((probes, (sq / count).sqrt()));
+    }
+    for w in errors.windows(2) {
+        let ((p0, e0), (p1, e1)) = (w[0], w[1]);
+        let expected = ((p1 as f64) / (p0 as f64)).sqrt();
+        let ratio = e0 / e1;
+        assert!(ratio > expected * 0.7 && ratio < expected * 1.4, "rms error {e0:.4} at P={p0} vs {e1:.4} at P={p1}: ratio {ratio:.2}, expected about {expected:.2}");
+    }
+    assert!(errors.last().unwrap().1 < 0.15, "{errors:?}");
+}
+
+#[test]
+fn jvp_graph_and_finite_differences_agree_on_the_mlp() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded("mlp", dir.path());
+    let (report, samples) = run(
+        "mlp",
+        &set,
+        &Request {
+            check_jvp: true,
+            k: 5,
+            ..Request::default()
+        },
+    );
+    let c = report.jvp_check.unwrap();
+    assert_eq!(
+        c.disagreeing, 0,
+        "max relative error {}",
+        c.max_relative_error
+    );
+    assert!(c.max_relative_error < 1e-3);
+    let fd = samples.fd_norm2.unwrap();
+    let reference = npz_f32(&fixture("mlp").join("reference.npz"), "jac_norm2");
+    for i in 0..set.n {
+        assert!(
+            (samples.norm2[i] - f64::from(reference[i])).abs()
+                < 1e-4 * f64::from(reference[i]).max(1.0),
+            "sample {i}"
+        );
+        assert!(
+            ((fd[i] - samples.norm2[i]) / samples.norm2[i]).abs() < 1e-3,
+            "sample {i}"
+        );
+    }
+}
+
+#[test]
+fn high_support_set_and_hinge_follow_their_definitions() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded("mlp", dir.path());
+    let k = 5;
+    let (report, s) = run(
+        "mlp",
+        &set,
+        &Request {
+            k,
+            beta: 0.25,
+            g: 2.0,
+            ..Request::default()
+        },
+    );
+    // Brute force: mean distance of z_pred to its k nearest other successors.
+    let dz = set.dz;
+    let brute: Vec<f64> = (0..set.n)
+        .map(|i| {
+            let mut d: Vec<f64> = (0..set.n)
+                .filter(|&j| j != i)
+                .map(|j| {
+                    (0..dz)
+                        .map(|c| f64::from(set.z_pred[i * dz + c] - set.z_pred[j * dz + c]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .collect();
+            d.sort_by(f64::total_cmp);
+            d[..k].iter().sum::<f64>() / k as f64
+        })
+        .collect();
+    for (i, (&got, &want)) in s.knn_score.iter().zip(&brute).enumerate() {
+        assert!(
+            (f64::from(got) - want).abs() < 1e-4 * want.max(1.0),
+            "sample {i}: {got} vs {want}"
+        );
+    }
+    let m = (0.25 * set.n as f64).round() as usize;
+    assert_eq!(report.high_support_n, m);
+    let mut order: Vec<usize> = (0..set.n).collect();
+    order.sort_by(|&a, &b| brute[a].total_cmp(&brute[b]));
+    let cutoff = brute[order[m - 1]];
+    for (&high, &score) in s.high_support.iter().zip(&brute) {
+        assert!(!high || score <= cutoff + 1e-5);
+    }
+    let hinge: f64 = (0..set.n)
+        .filter(|&i| s.high_support[i])
+        .map(|i| (2.0 - s.norm2[i]).max(0.0))
+        .sum::<f64>()
+        / m as f64;
+    assert!((report.l_reg - hinge).abs() < 1e-12);
+}
+
+#[test]
+fn encode_and_sensitivity_through_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = fixture("mlp");
+    let (m, obs) = (model.to_str().unwrap(), model.join("obs.npz"));
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            m,
+            "--obs",
+            obs.to_str().unwrap(),
+            "--out",
+            "tr.npz",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("168 transitions") && stdout(&o).contains("group"),
+        "{}",
+        stdout(&o)
+    );
+    let o = oodtool(
+        d,
+        &[
+            "sensitivity",
+            "--model",
+            m,
+            "--data",
+            "tr.npz",
+            "--k",
+            "5",
+            "--group",
+            "group",
+            "--check-jvp",
+            "--json",
+            "--out",
+            "s.csv",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["n"], 168);
+    assert_eq!(r["groups"].as_array().unwrap().len(), 3);
+    assert_eq!(r["jvp_check"]["disagreeing"], 0);
+    let csv = fs::read_to_string(d.join("s.csv")).unwrap();
+    assert!(csv.starts_with("index,norm2,scale_free,knn_score,high_support,fd_norm2\n"));
+    assert_eq!(csv.lines().count(), 169);
+}
+
+fn copy_bundle(name: &str, to: &Path) -> PathBuf {
+    let out = to.join(name);
+    fs::create_dir_all(&out).unwrap();
+    for e in fs::read_dir(fixture(name)).unwrap() {
+        let e = e.unwrap();
+        fs::copy(e.path(), out.join(e.file_name())).unwrap();
+    }
+    out
+}
+
+fn refused_encode(d: &Path, model: &Path, obs: &Path, code: i32) -> String {
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            model.to_str().unwrap(),
+            "--obs",
+            obs.to_str().unwrap(),
+            "--out",
+            "out.npz",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(code), "{}{}", stdout(&o), stderr(&o));
+    assert!(!d.join("out.npz").exists(), "nothing half-written");
+    stderr(&o)
+}
+
+#[test]
+fn bad_bundles_and_observations_are_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let obs = fixture("mlp").join("obs.npz");
+
+    let e = refused_encode(d, &fixture("lying"), &obs, 2);
+    assert!(
+        e.contains("encoder.onnx")
+            && e.contains("mismatch")
+            && e.contains("[?, 8]")
+            && e.contains("[B, 9]"),
+        "{e}"
+    );
+
+    let broken = copy_bundle("mlp", d);
+    fs::remove_file(broken.join("dynamics.onnx")).unwrap();
+    let e = refused_encode(d, &broken, &obs, 2);
+    assert!(e.contains("dynamics.onnx") && e.contains("missing"), "{e}");
+
+    // Observations of the wrong width, of the wrong dtype, and a control outside the bounds.
+    let mut r = ndarray_npy::NpzReader::new(fs::File::open(&obs).unwrap()).unwrap();
+    let o: ndarray::Array2<f32> = r.by_name("obs").unwrap();
+    let mut u: ndarray::Array2<f32> = r.by_name("u").unwrap();
+    let ep: ndarray::Array1<i64> = r.by_name("episode").unwrap();
+    let write = |path: &Path,
+                 o: &dyn Fn(&mut ndarray_npy::NpzWriter<fs::File>),
+                 u: &ndarray::Array2<f32>| {
+        let mut w = ndarray_npy::NpzWriter::new(fs::File::create(path).unwrap());
+        o(&mut w);
+        w.add_array("u", u).unwrap();
+        w.add_array("episode", &ep).unwrap();
+        w.finish().unwrap();
+    };
+    let narrow = o.slice(ndarray::s![.., ..5]).to_owned();
+    write(
+        &d.join("narrow.npz"),
+        &|w| w.add_array("obs", &narrow).unwrap(),
+        &u,
+    );
+    let e = refused_encode(d, &fixture("mlp"), &d.join("narrow.npz"), 2);
+    assert!(
+        e.contains("narrow.npz") && e.contains("`obs`") && e.contains("[180, 6]"),
+        "{e}"
+    );
+    let as_f64 = o.mapv(f64::from);
+    write(
+        &d.join("f64.npz"),
+        &|w| w.add_array("obs", &as_f64).unwrap(),
+        &u,
+    );
+    let e = refused_encode(d, &fixture("mlp"), &d.join("f64.npz"), 2);
+    assert!(e.contains("f64.npz") && e.contains("dtype"), "{e}");
+
+    u[[3, 0]] = 1.5;
+    write(
+        &d.join("wide_u.npz"),
+        &|w| w.add_array("obs", &o).unwrap(),
+        &u,
+    );
+    let out = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            fixture("mlp").to_str().unwrap(),
+            "--obs",
+            "wide_u.npz",
+            "--out",
+            "w.npz",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("1 of 168 transitions have a control outside the bundle's bounds"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn a_missing_or_foreign_onnx_runtime_is_explained() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |lib: &str| {
+        std::process::Command::new(oodtool_tests::oodtool_bin())
+            .current_dir(d)
+            .env("ORT_DYLIB_PATH", lib)
+            .args([
+                "encode",
+                "--model",
+                fixture("mlp").to_str().unwrap(),
+                "--obs",
+                fixture("mlp").join("obs.npz").to_str().unwrap(),
+                "--out",
+                "o.npz",
+            ])
+            .output()
+            .unwrap()
+    };
+    let o = run("/nonexistent/libonnxruntime.so");
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(
+        e.contains("ONNX Runtime")
+            && e.contains("not found")
+            && e.contains("make deps")
+            && e.contains("ORT_DYLIB_PATH"),
+        "{e}"
+    );
+    let foreign = oodtool_tests::plugin_lib("oodtool_knn");
+    let o = run(foreign.to_str().unwrap());
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(
+        e.contains("cannot use") && e.contains("OrtGetApiBase") && e.contains("1.31"),
+        "{e}"
+    );
+    assert!(!d.join("o.npz").exists());
+}
