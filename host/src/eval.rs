@@ -9,6 +9,7 @@ use crate::calibration::Alpha;
 use crate::metrics::{auroc, fpr_at_tpr, rate_above};
 use crate::progress::Report;
 use crate::scoring::score_all;
+use crate::source::Loader;
 use crate::{Detector, Error, Registry, Result, TransitionSet};
 
 #[derive(Debug, Clone, Serialize)]
@@ -46,10 +47,12 @@ pub fn evaluate(
     dir: &Path,
     data: EvalData<'_>,
     alpha: Option<Alpha>,
+    loader: &mut Loader,
     registry: &Registry,
     report: &dyn Report,
 ) -> Result<EvalReport> {
     let mut det = Detector::open(dir, registry)?;
+    loader.check_detector(&det.meta, dir)?;
     let mut score = |set: &TransitionSet| {
         set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
         Ok::<_, Error>(score_all(
@@ -61,7 +64,7 @@ pub fn evaluate(
     };
     let (id, ood, unscorable) = match data {
         EvalData::Separate { id, ood } => {
-            let (a, b) = (TransitionSet::load(id)?, TransitionSet::load(ood)?);
+            let (a, b) = (loader.load(id, report)?, loader.load(ood, report)?);
             let (sa, sb) = (score(&a)?, score(&b)?);
             (
                 sa.scores.clone(),
@@ -70,7 +73,7 @@ pub fn evaluate(
             )
         }
         EvalData::Labelled(path) => {
-            let set = TransitionSet::load(path)?;
+            let set = loader.load(path, report)?;
             let Some(labels) = set.label.clone() else {
                 return Err(Error::input(
                     path,

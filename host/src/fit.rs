@@ -3,12 +3,12 @@
 use std::path::{Path, PathBuf};
 
 use crate::calibration::{Alpha, Calibration, Threshold};
-use crate::data::TransitionSet;
 use crate::detector::{self, CalibrationRecord, DataRecord, Meta, PluginRecord};
 use crate::discovery::Registry;
 use crate::fileio::{sha256_bytes, sha256_file, StagedDir};
 use crate::progress::{PluginSink, Report};
 use crate::scoring::score_all;
+use crate::source::Loader;
 use crate::{Detector, Error, Result};
 
 /// Everything `oodtool fit` needs.
@@ -21,6 +21,8 @@ pub struct FitRequest {
     pub config: serde_json::Map<String, serde_json::Value>,
     pub seed: u64,
     pub force: bool,
+    /// Encode `train` (observations) with this world-model bundle first.
+    pub model: Option<PathBuf>,
 }
 
 /// Parses `key=value`: the value as JSON where it parses (`k=20` is a
@@ -73,8 +75,9 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
         .map_err(|e| Error::plugin(&name, e))?;
     let staged = StagedDir::new(&req.out, req.force)?;
 
+    let mut loader = Loader::with_model(req.model.as_deref())?;
     report.stage("reading training data", 0);
-    let train = TransitionSet::load(&req.train)?;
+    let train = loader.load(&req.train, report)?;
     train.require_finite()?;
     report.finish();
 
@@ -105,7 +108,7 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
         du: train.du,
         seed: req.seed,
         train: data_record(&req.train, train.n)?,
-        model_sha256: None,
+        model_sha256: loader.model_sha256().map(str::to_owned),
         state_sha256: sha256_bytes(&state),
         state_bytes: state.len(),
         calibration: None,
@@ -139,6 +142,7 @@ pub fn calibrate(
     dir: &Path,
     data: &Path,
     alphas: &[Alpha],
+    loader: &mut Loader,
     registry: &Registry,
     report: &dyn Report,
 ) -> Result<Calibrated> {
@@ -146,7 +150,8 @@ pub fn calibrate(
         return Err(Error::Usage("give at least one --alpha".into()));
     }
     let mut det = Detector::open(dir, registry)?;
-    let set = TransitionSet::load(data)?;
+    loader.check_detector(&det.meta, dir)?;
+    let set = loader.load(data, report)?;
     set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
     set.require_finite()?;
     let scored = score_all(&mut det.instance, &set.view(), &vec![false; set.n], report);

@@ -24,6 +24,7 @@ pub mod output;
 pub mod permissions;
 pub mod progress;
 pub mod scoring;
+pub mod source;
 pub mod split;
 pub mod synthetic;
 pub mod world_model;

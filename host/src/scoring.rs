@@ -149,10 +149,12 @@ pub fn score_file(
     dir: &std::path::Path,
     data: &std::path::Path,
     alpha: Option<crate::Alpha>,
+    loader: &mut crate::source::Loader,
     registry: &crate::Registry,
     report: &dyn Report,
 ) -> crate::Result<ScoreTable> {
     let mut det = crate::Detector::open(dir, registry)?;
+    loader.check_detector(&det.meta, dir)?;
     let threshold = det.threshold(alpha)?;
     if alpha.is_some() && threshold.is_none() {
         return Err(crate::Error::Usage(format!(
@@ -160,7 +162,7 @@ pub fn score_file(
             dir.display()
         )));
     }
-    let set = crate::TransitionSet::load(data)?;
+    let set = loader.load(data, report)?;
     set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
     let scored = score_all(
         &mut det.instance,

@@ -423,3 +423,87 @@ fn a_missing_or_foreign_onnx_runtime_is_explained() {
     );
     assert!(!d.join("o.npz").exists());
 }
+
+#[test]
+fn detectors_fitted_through_a_bundle_are_bound_to_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (mlp, linear) = (fixture("mlp"), fixture("linear"));
+    let obs = mlp.join("obs.npz");
+    let (m, l, o) = (
+        mlp.to_str().unwrap(),
+        linear.to_str().unwrap(),
+        obs.to_str().unwrap(),
+    );
+    let ok = |args: &[&str]| {
+        let out = oodtool(d, args);
+        assert!(out.status.success(), "{args:?}: {}", stderr(&out));
+        stdout(&out)
+    };
+    ok(&[
+        "fit",
+        "--surrogate",
+        "knn",
+        "--model",
+        m,
+        "--train",
+        o,
+        "--out",
+        "det",
+        "--config",
+        "k=5",
+    ]);
+    let sha = open("mlp").sha256;
+    let meta: serde_json::Value = serde_json::from_str(&ok(&["inspect", "det", "--json"])).unwrap();
+    assert_eq!(meta["model_sha256"], sha.as_str());
+    assert_eq!(meta["train"]["n"], 168);
+    assert!(ok(&["inspect", "det"]).contains(&format!("bound to world-model bundle sha256 {sha}")));
+    ok(&[
+        "calibrate",
+        "--detector",
+        "det",
+        "--model",
+        m,
+        "--data",
+        o,
+        "--alpha",
+        "0.1",
+    ]);
+    ok(&[
+        "score",
+        "--detector",
+        "det",
+        "--model",
+        m,
+        "--data",
+        o,
+        "--out",
+        "s.csv",
+    ]);
+    assert_eq!(
+        fs::read_to_string(d.join("s.csv")).unwrap().lines().count(),
+        169
+    );
+
+    let out = oodtool(
+        d,
+        &[
+            "score",
+            "--detector",
+            "det",
+            "--model",
+            l,
+            "--data",
+            linear.join("obs.npz").to_str().unwrap(),
+            "--out",
+            "t.csv",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let e = stderr(&out);
+    assert!(
+        e.contains("fitted on transitions of the world model") && e.contains(&sha),
+        "{e}"
+    );
+    assert!(!d.join("t.csv").exists());
+}

@@ -26,6 +26,8 @@ pub struct CalibrateArgs {
     pub alpha: Vec<Alpha>,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub model: super::ModelArg,
 }
 
 pub fn run(args: CalibrateArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
@@ -33,6 +35,7 @@ pub fn run(args: CalibrateArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.detector,
         &args.data,
         &args.alpha,
+        &mut args.model.loader()?,
         &plugins.registry(),
         &Bars::new(),
     )?;

@@ -29,6 +29,8 @@ pub struct EvalArgs {
     pub alpha: Option<Alpha>,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub model: super::ModelArg,
 }
 
 pub fn run(args: EvalArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
@@ -43,6 +45,7 @@ pub fn run(args: EvalArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.detector,
         data,
         args.alpha,
+        &mut args.model.loader()?,
         &plugins.registry(),
         &Bars::new(),
     )?;

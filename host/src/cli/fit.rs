@@ -35,6 +35,8 @@ pub struct FitArgs {
     /// Print the detector's metadata as JSON.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub model: super::ModelArg,
 }
 
 pub fn run(args: FitArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
@@ -53,6 +55,7 @@ pub fn run(args: FitArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         config,
         seed: args.seed,
         force: args.force,
+        model: args.model.model.clone(),
     };
     let meta = fit(&req, &plugins.registry(), &Bars::new())?;
     if args.json {

@@ -4,16 +4,24 @@ use clap::Args;
 use oodtool::detector::read_meta;
 use serde_json::json;
 
-/// Describe a detector: plugin, version, config, data hashes, calibration.
+/// Describe a detector (plugin, version, config, data hashes, calibration)
+/// or a world-model bundle (latent parts, control, graphs, hash).
 #[derive(Debug, Args)]
 pub struct InspectArgs {
-    /// Detector folder.
+    /// Detector folder, or world-model bundle folder.
     pub path: PathBuf,
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(args: InspectArgs) -> anyhow::Result<()> {
+    if args
+        .path
+        .join(oodtool::world_model::manifest::MANIFEST_FILE)
+        .is_file()
+    {
+        return bundle(args);
+    }
     let meta = read_meta(&args.path)?;
     let thresholds = meta.thresholds()?;
     if args.json {
@@ -69,6 +77,52 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
                 );
             }
         }
+    }
+    Ok(())
+}
+
+fn bundle(args: InspectArgs) -> anyhow::Result<()> {
+    use oodtool::world_model::{bundle::bundle_hash, Bundle, BundleOptions, Manifest};
+    let m = Manifest::read(&args.path)?;
+    let sha = bundle_hash(&args.path, &m)?;
+    // Loading checks every graph against the manifest.
+    let check = Bundle::open(&args.path, BundleOptions::default())
+        .map(|_| ())
+        .map_err(|e| e.to_string());
+    if args.json {
+        return super::print_json(&json!({
+            "manifest": m,
+            "dz": m.dz(),
+            "sha256": sha,
+            "graphs_match_manifest": check.is_ok(),
+            "problem": check.err(),
+        }));
+    }
+    println!("bundle     {} ({})", args.path.display(), m.name);
+    println!("format     {} v{}", m.format, m.schema_version);
+    println!("sha256     {sha}");
+    let parts: Vec<String> = m
+        .latent
+        .iter()
+        .map(|p| format!("{} {:?}", p.name, p.shape))
+        .collect();
+    println!("latent     Dz = {} from {}", m.dz(), parts.join(" + "));
+    println!(
+        "control    Du = {}, low {:?}, high {:?}",
+        m.control.dim, m.control.low, m.control.high
+    );
+    for o in &m.observations {
+        println!("observation {} {:?} {:?}", o.name, o.shape, o.dtype);
+    }
+    println!("encoder    {} ({:?})", m.encoder.file, m.encoder.kind);
+    println!("dynamics   {}", m.dynamics.file);
+    match &m.jvp {
+        Some(j) => println!("jvp        {}", j.file),
+        None => println!("jvp        none (the sensitivity check uses finite differences)"),
+    }
+    match check {
+        Ok(()) => println!("graphs     match the manifest"),
+        Err(e) => println!("graphs     DO NOT match the manifest: {e}"),
     }
     Ok(())
 }

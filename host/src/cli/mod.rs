@@ -55,6 +55,22 @@ impl PluginArgs {
     }
 }
 
+/// `--model`: read observation files and encode them on the fly.
+#[derive(Debug, Args)]
+pub struct ModelArg {
+    /// A world-model bundle: the data files are then observations (as for
+    /// `oodtool encode`), encoded on the fly. A detector fitted this way
+    /// records the bundle's sha256 and refuses data from another bundle.
+    #[arg(long, value_name = "DIR")]
+    pub model: Option<PathBuf>,
+}
+
+impl ModelArg {
+    pub fn loader(&self) -> oodtool::Result<oodtool::source::Loader> {
+        oodtool::source::Loader::with_model(self.model.as_deref())
+    }
+}
+
 #[derive(Debug, Subcommand)]
 pub enum Command {
     Plugins(plugins::PluginsArgs),

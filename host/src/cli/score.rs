@@ -24,6 +24,8 @@ pub struct ScoreArgs {
     pub alpha: Option<Alpha>,
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub model: super::ModelArg,
 }
 
 pub fn run(args: ScoreArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
@@ -32,6 +34,7 @@ pub fn run(args: ScoreArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.detector,
         &args.data,
         args.alpha,
+        &mut args.model.loader()?,
         &plugins.registry(),
         &Bars::new(),
     )?;

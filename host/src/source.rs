@@ -1,0 +1,71 @@
+//! Where transitions come from: a latent-transition file, or an observation
+//! file that a world-model bundle encodes on the fly.
+
+use std::path::Path;
+
+use crate::detector::Meta;
+use crate::progress::Report;
+use crate::world_model::encode::encode_observations;
+use crate::world_model::{Bundle, BundleOptions};
+use crate::{Error, Result, TransitionSet};
+
+pub struct Loader {
+    bundle: Option<Bundle>,
+}
+
+impl Loader {
+    /// Files are latent transitions (`z`, `u`, `z_pred`).
+    pub fn latent() -> Loader {
+        Loader { bundle: None }
+    }
+
+    /// Files are observations, encoded with the bundle at `model`.
+    pub fn with_model(model: Option<&Path>) -> Result<Loader> {
+        let bundle = model
+            .map(|m| Bundle::open(m, BundleOptions::default()))
+            .transpose()?;
+        Ok(Loader { bundle })
+    }
+
+    pub fn model_sha256(&self) -> Option<&str> {
+        self.bundle.as_ref().map(|b| b.sha256.as_str())
+    }
+
+    pub fn load(&mut self, path: &Path, report: &dyn Report) -> Result<TransitionSet> {
+        let Some(bundle) = self.bundle.as_mut() else {
+            return TransitionSet::load(path);
+        };
+        let (enc, mut npz) = encode_observations(bundle, path, report)?;
+        let label = if npz.has("label") {
+            let all = npz.vector_i64("label")?;
+            Some(enc.rows.iter().map(|&i| all[i]).collect())
+        } else {
+            None
+        };
+        Ok(TransitionSet {
+            path: path.to_owned(),
+            n: enc.rows.len(),
+            dz: bundle.dz(),
+            du: bundle.du(),
+            z: enc.z,
+            u: enc.u,
+            z_pred: enc.z_pred,
+            episode: Some(enc.episode),
+            label,
+        })
+    }
+
+    /// Refuses to use a detector fitted through another world model.
+    pub fn check_detector(&self, meta: &Meta, dir: &Path) -> Result<()> {
+        if let (Some(fitted), Some(given)) = (&meta.model_sha256, self.model_sha256()) {
+            if fitted != given {
+                return Err(Error::Usage(format!(
+                    "{} was fitted on transitions of the world model with sha256 {fitted}, \
+                     but --model has sha256 {given}: its scores would mean nothing here; refit the detector with this model",
+                    dir.display()
+                )));
+            }
+        }
+        Ok(())
+    }
+}
