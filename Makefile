@@ -72,6 +72,6 @@ lint: deps
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 
 # Release build of FAISS is a second 5-minute compile.
-bench: deps
+bench: deps $(PYENV)/bin/python
 	$(CARGO) build --release --locked -p oodtool-knn
 	$(CARGO) bench --locked -p oodtool-tests
