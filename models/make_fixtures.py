@@ -4,7 +4,10 @@
 
 - linear: z = W obs, z' = A z + B u, so ||J_u F||_F^2 = ||B||_F^2 exactly;
 - mlp:    tanh MLP encoder and residual tanh MLP dynamics, with a JVP graph;
-- lying:  the mlp graphs under a manifest that declares a wrong latent size.
+- lying:  the mlp graphs under a manifest that declares a wrong latent size;
+- rssm:   a small DreamerV3-style recurrent model: GRU core, categorical
+          stochastic latent with unimix and a one-hot mode, deter and stoch as
+          separate tensors, with observe, imagine and JVP graphs.
 
 Each bundle gets `reference.npz`: an observation set (obs, u, episode, and a
 pass-through `group`) and the latents, predictions and control Jacobians JAX
@@ -13,6 +16,7 @@ Parameters come from fixed seeds: rerunning gives the same models.
 """
 
 import json
+import logging
 import os
 import shutil
 
@@ -20,7 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from oodtool_export import export_markov_bundle
+from oodtool_export import export_markov_bundle, export_recurrent_bundle
+
+# onnx_ir warns about untyped shape constants it skips; the graphs are complete.
+logging.getLogger("onnx_ir").setLevel(logging.ERROR)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "fixtures")
@@ -117,8 +124,91 @@ def lying():
         f.write("\n")
 
 
+DETER, GROUPS, CLASSES, UNIMIX = 16, 4, 4, 0.01
+
+
+def rssm():
+    k = jax.random.split(jax.random.PRNGKey(2), 6)
+    gin = GROUPS * CLASSES + DU
+    gru_x = dense(k[0], gin, 3 * DETER)
+    gru_h = dense(k[1], DETER, 3 * DETER)
+    post1, post2 = dense(k[2], DETER + OBS, 32), dense(k[3], 32, GROUPS * CLASSES, 3.0)
+    prior1, prior2 = dense(k[4], DETER, 32), dense(k[5], 32, GROUPS * CLASSES, 3.0)
+
+    def gru(h, x):
+        gx = x @ gru_x[0] + gru_x[1]
+        gh = h @ gru_h[0] + gru_h[1]
+        r = jax.nn.sigmoid(gx[:, :DETER] + gh[:, :DETER])
+        zt = jax.nn.sigmoid(gx[:, DETER:2 * DETER] + gh[:, DETER:2 * DETER])
+        n = jnp.tanh(gx[:, 2 * DETER:] + r * gh[:, 2 * DETER:])
+        return (1.0 - zt) * n + zt * h
+
+    def probs(logits):
+        p = jax.nn.softmax(logits.reshape(-1, GROUPS, CLASSES), axis=-1)
+        return (1.0 - UNIMIX) * p + UNIMIX / CLASSES
+
+    def mode(p):
+        # jax2onnx has no JVP rule for argmax; the mode is only exported
+        # forward, and the JVP graph is taken on the probabilities.
+        return jax.nn.one_hot(jnp.argmax(p, axis=-1), CLASSES, dtype=jnp.float32)
+
+    def step(deter, stoch, u):
+        return gru(deter, jnp.concatenate([stoch.reshape(-1, GROUPS * CLASSES), u], axis=-1))
+
+    def prior(deter):
+        return probs(jnp.tanh(deter @ prior1[0] + prior1[1]) @ prior2[0] + prior2[1])
+
+    def observe(deter_prev, stoch_prev, u_prev, obs):
+        deter = step(deter_prev, stoch_prev, u_prev)
+        p = probs(jnp.tanh(jnp.concatenate([deter, obs], axis=-1) @ post1[0] + post1[1]) @ post2[0] + post2[1])
+        return deter, mode(p), p
+
+    def imagine(deter, stoch, u):
+        d = step(deter, stoch, u)
+        p = prior(d)
+        return d, mode(p), p
+
+    def imagine_diff(deter, stoch, u):
+        d = step(deter, stoch, u)
+        return d, prior(d)
+
+    out = os.path.join(OUT, "rssm")
+    export_recurrent_bundle(out, observe=observe, imagine=imagine, imagine_diff=imagine_diff, obs_shape=(OBS,),
+                            deter=DETER, stoch=(GROUPS, CLASSES), du=DU, u_low=[-1, -1], u_high=[1, 1])
+
+    # Reference: the posterior run step by step, state reset to zeros at each
+    # episode start (u_prev too), latents flattened deter first.
+    obs_set = observations(3)
+    obs, u_all, ep = obs_set["obs"], obs_set["u"], obs_set["episode"]
+    n = len(ep)
+    zs = np.zeros((n, DETER + GROUPS * CLASSES), np.float32)
+    d, s, up = np.zeros((1, DETER), np.float32), np.zeros((1, GROUPS, CLASSES), np.float32), np.zeros((1, DU), np.float32)
+    for i in range(n):
+        if i == 0 or ep[i] != ep[i - 1]:
+            d, s, up = d * 0, s * 0, up * 0
+        d, s, _ = (np.asarray(x) for x in observe(jnp.asarray(d), jnp.asarray(s), jnp.asarray(up), jnp.asarray(obs[i:i + 1])))
+        zs[i] = np.concatenate([d[0], s[0].reshape(-1)])
+        up = u_all[i:i + 1]
+    keep = np.append(ep[1:] == ep[:-1], False)
+    idx = np.nonzero(keep)[0]
+    z_t = zs[idx]
+    dn, sn, _ = imagine(jnp.asarray(z_t[:, :DETER]), jnp.asarray(z_t[:, DETER:].reshape(-1, GROUPS, CLASSES)),
+                        jnp.asarray(u_all[idx]))
+    z_pred = np.concatenate([np.asarray(dn), np.asarray(sn).reshape(len(idx), -1)], axis=1)
+
+    def diff_flat(zz, uu):
+        dd, pp = imagine_diff(zz[None, :DETER], zz[None, DETER:].reshape(1, GROUPS, CLASSES), uu[None])
+        return jnp.concatenate([dd[0], pp[0].reshape(-1)])
+
+    jac = np.asarray(jax.vmap(jax.jacfwd(diff_flat, argnums=1))(jnp.asarray(z_t), jnp.asarray(u_all[idx])))
+    np.savez(os.path.join(out, "obs.npz"), **obs_set)
+    np.savez(os.path.join(out, "reference.npz"), z=z_t, u=u_all[idx], z_pred=z_pred, z_next=zs[idx + 1],
+             episode=ep[idx], jac_norm2=(jac ** 2).sum(axis=(1, 2)).astype(np.float32))
+
+
 if __name__ == "__main__":
     linear()
     mlp()
     lying()
+    rssm()
     print("wrote", ", ".join(sorted(os.listdir(OUT))), "under", OUT)

@@ -81,3 +81,65 @@ def export_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low
         json.dump(manifest, f, indent=2)
         f.write("\n")
     return manifest
+
+
+def export_recurrent_bundle(out_dir, *, observe, imagine, imagine_diff, obs_shape, deter, stoch, du, u_low, u_high,
+                            name=None, obs_name="obs"):
+    """Export a DreamerV3-style recurrent model (deter first, then stoch).
+
+    - observe(deter_prev, stoch_prev, u_prev, obs) -> (deter, stoch_mode, stoch_probs): the posterior step;
+    - imagine(deter, stoch, u) -> (deter_next, stoch_mode_next, stoch_probs_next): the prior step;
+    - imagine_diff(deter, stoch, u) -> (deter_next, stoch_probs_next): the differentiable outputs the JVP is taken on
+      (the one-hot mode has zero derivative).
+
+    `stoch` is (groups, classes). The latent used for scoring is (deter, one-hot mode); the JVP graph returns the
+    tangents of deter and of the class probabilities.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    g, c = stoch
+    obs_spec = ("B",) + tuple(obs_shape)
+    _save(observe, [("B", deter), ("B", g, c), ("B", du), obs_spec], ["deter_prev", "stoch_prev", "u_prev", obs_name],
+          ["deter", "stoch_mode", "stoch_probs"], os.path.join(out_dir, "observe.onnx"))
+    _save(imagine, [("B", deter), ("B", g, c), ("B", du)], ["deter", "stoch", "u"],
+          ["deter_next", "stoch_mode_next", "stoch_probs_next"], os.path.join(out_dir, "imagine.onnx"))
+
+    def jvp(d, s, u, v):
+        (dn, pn), (td, tp) = jax.jvp(lambda uu: imagine_diff(d, s, uu), (u,), (v,))
+        return dn, pn, td, tp
+
+    _save(jvp, [("B", deter), ("B", g, c), ("B", du), ("B", du)], ["deter", "stoch", "u", "v"],
+          ["deter_next", "stoch_probs_next", "jvp_deter", "jvp_stoch_probs"], os.path.join(out_dir, "jvp.onnx"))
+    manifest = {
+        "format": "oodtool-world-model",
+        "schema_version": SCHEMA_VERSION,
+        "name": name or os.path.basename(os.path.normpath(out_dir)),
+        "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": "float32"}],
+        "latent": [{"name": "deter", "shape": [deter]}, {"name": "stoch", "shape": [g, c], "kind": "categorical"}],
+        "control": {"dim": du, "low": [float(x) for x in u_low], "high": [float(x) for x in u_high]},
+        "encoder": {
+            "kind": "recurrent",
+            "file": "observe.onnx",
+            "observation_inputs": {obs_name: obs_name},
+            "state_inputs": {"deter": "deter_prev", "stoch": "stoch_prev"},
+            "control_input": "u_prev",
+            "latent_outputs": {"deter": "deter", "stoch": "stoch_mode"},
+        },
+        "dynamics": {
+            "file": "imagine.onnx",
+            "latent_inputs": {"deter": "deter", "stoch": "stoch"},
+            "control_input": "u",
+            "latent_outputs": {"deter": "deter_next", "stoch": "stoch_mode_next"},
+        },
+        "jvp": {
+            "file": "jvp.onnx",
+            "latent_inputs": {"deter": "deter", "stoch": "stoch"},
+            "control_input": "u",
+            "tangent_input": "v",
+            "latent_outputs": {"deter": "deter_next", "stoch": "stoch_probs_next"},
+            "tangent_outputs": {"deter": "jvp_deter", "stoch": "jvp_stoch_probs"},
+        },
+    }
+    with open(os.path.join(out_dir, "bundle.json"), "w") as f:
+        json.dump(manifest, f, indent=2)
+        f.write("\n")
+    return manifest

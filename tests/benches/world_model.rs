@@ -45,6 +45,7 @@ fn main() {
                     &[oodtool::world_model::bundle::ObsData::F32(
                         &obs[s * obs_dim..e * obs_dim],
                     )],
+                    None,
                 )
                 .unwrap(),
             );

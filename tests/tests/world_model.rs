@@ -54,7 +54,7 @@ fn run(
 #[test]
 fn encode_matches_the_jax_reference() {
     let dir = tempfile::tempdir().unwrap();
-    for name in ["linear", "mlp"] {
+    for name in ["linear", "mlp", "rssm"] {
         let set = encoded(name, dir.path());
         let reference = fixture(name).join("reference.npz");
         for (key, ours) in [("z", &set.z), ("u", &set.u), ("z_pred", &set.z_pred)] {
@@ -506,4 +506,130 @@ fn detectors_fitted_through_a_bundle_are_bound_to_it() {
         "{e}"
     );
     assert!(!d.join("t.csv").exists());
+}
+
+#[test]
+fn the_recurrent_encoder_carries_state_within_and_resets_between_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let reference = encoded("rssm", d);
+    // The same episodes in reverse order, and as a file of its own.
+    let obs = fixture("rssm").join("obs.npz");
+    let mut r = ndarray_npy::NpzReader::new(fs::File::open(&obs).unwrap()).unwrap();
+    let o: ndarray::Array2<f32> = r.by_name("obs").unwrap();
+    let u: ndarray::Array2<f32> = r.by_name("u").unwrap();
+    let ep: ndarray::Array1<i64> = r.by_name("episode").unwrap();
+    let order: Vec<usize> = (0..ep.len())
+        .rev()
+        .collect::<Vec<_>>()
+        .chunks(15)
+        .flat_map(|c| c.iter().rev().copied().collect::<Vec<_>>())
+        .collect();
+    let mut w = ndarray_npy::NpzWriter::new(fs::File::create(d.join("shuffled.npz")).unwrap());
+    w.add_array("obs", &o.select(ndarray::Axis(0), &order))
+        .unwrap();
+    w.add_array("u", &u.select(ndarray::Axis(0), &order))
+        .unwrap();
+    w.add_array("episode", &ep.select(ndarray::Axis(0), &order))
+        .unwrap();
+    w.finish().unwrap();
+    let mut b = open("rssm");
+    encode_file(
+        &mut b,
+        &d.join("shuffled.npz"),
+        &d.join("shuffled_tr.npz"),
+        &NoReport,
+    )
+    .unwrap();
+    let shuffled = TransitionSet::load(&d.join("shuffled_tr.npz")).unwrap();
+    let t_of = |p: &Path| -> Vec<i64> {
+        let mut r = ndarray_npy::NpzReader::new(fs::File::open(p).unwrap()).unwrap();
+        let t: ndarray::Array1<i64> = r.by_name("t").unwrap();
+        t.to_vec()
+    };
+    let (ta, tb) = (t_of(&d.join("rssm.npz")), t_of(&d.join("shuffled_tr.npz")));
+    let (ea, eb) = (
+        reference.episode.clone().unwrap(),
+        shuffled.episode.clone().unwrap(),
+    );
+    let dz = reference.dz;
+    for i in 0..reference.n {
+        let j = (0..shuffled.n)
+            .find(|&j| eb[j] == ea[i] && tb[j] == ta[i])
+            .unwrap();
+        assert_eq!(
+            &reference.z[i * dz..(i + 1) * dz],
+            &shuffled.z[j * dz..(j + 1) * dz],
+            "episode {} step {}",
+            ea[i],
+            ta[i]
+        );
+    }
+    // The state is carried: a step's latent depends on the steps before it.
+    let first_of_ep1 = (0..reference.n)
+        .find(|&i| ea[i] == 1 && ta[i] == 0)
+        .unwrap();
+    let mut b = open("rssm");
+    let alone = b
+        .encode(
+            1,
+            &[oodtool::world_model::bundle::ObsData::F32(
+                &o.row(15 + 1).to_vec(),
+            )],
+            Some((&vec![0.0; dz], &[0.0, 0.0])),
+        )
+        .unwrap();
+    assert_ne!(
+        &alone[..],
+        &reference.z[(first_of_ep1 + 1) * dz..(first_of_ep1 + 2) * dz]
+    );
+}
+
+#[test]
+fn sensitivity_of_the_recurrent_model_is_taken_on_the_probabilities() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded("rssm", dir.path());
+    let (report, samples) = run(
+        "rssm",
+        &set,
+        &Request {
+            check_jvp: true,
+            k: 5,
+            ..Request::default()
+        },
+    );
+    let c = report.jvp_check.unwrap();
+    assert_eq!(
+        c.disagreeing, 0,
+        "max relative error {}",
+        c.max_relative_error
+    );
+    let reference = npz_f32(&fixture("rssm").join("reference.npz"), "jac_norm2");
+    for (i, (&ours, &want)) in samples.norm2.iter().zip(&reference).enumerate() {
+        assert!(
+            (ours - f64::from(want)).abs() < 1e-4 * f64::from(want).max(1.0),
+            "sample {i}: {ours} vs {want}"
+        );
+    }
+    // Without the JVP graph, a one-hot mode would give a zero derivative: refused.
+    let copy = copy_bundle("rssm", dir.path());
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(copy.join("bundle.json")).unwrap()).unwrap();
+    manifest.as_object_mut().unwrap().remove("jvp");
+    fs::write(copy.join("bundle.json"), manifest.to_string()).unwrap();
+    let mut b = Bundle::open(&copy, BundleOptions::default()).unwrap();
+    let err = check(
+        &mut b,
+        &set,
+        None,
+        &Request {
+            k: 5,
+            ..Request::default()
+        },
+        &registry_in(&[&profile_dir()]),
+        &NoReport,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("categorical") && err.contains("JVP"), "{err}");
 }

@@ -224,12 +224,36 @@ impl Bundle {
                 &format!("latent part `{p}`"),
             )?;
         }
-        let mapped: Vec<&str> = m
+        let mut mapped: Vec<&str> = m
             .encoder
             .observation_inputs
             .values()
             .map(String::as_str)
             .collect();
+        for (p, onnx) in &m.encoder.state_inputs {
+            check_outlet(
+                &file,
+                self.encoder.inputs(),
+                "input",
+                onnx,
+                &part(p).shape,
+                f32t,
+                &format!("previous latent part `{p}`"),
+            )?;
+            mapped.push(onnx);
+        }
+        if let Some(c) = &m.encoder.control_input {
+            check_outlet(
+                &file,
+                self.encoder.inputs(),
+                "input",
+                c,
+                &du,
+                f32t,
+                "previous control",
+            )?;
+            mapped.push(c);
+        }
         check_all_inputs_mapped(&file, &self.encoder, &mapped)?;
 
         let file = self.dir.join(&m.dynamics.file);
@@ -342,11 +366,29 @@ impl Bundle {
         self.jvp.is_some()
     }
 
+    pub fn is_recurrent(&self) -> bool {
+        self.manifest.encoder.kind == super::manifest::EncoderKind::Recurrent
+    }
+
     /// Encodes a batch of `n` observations (one slice per manifest
-    /// observation, in manifest order) into flat latents [n, Dz].
-    pub fn encode(&mut self, n: usize, obs: &[ObsData<'_>]) -> Result<Vec<f32>> {
+    /// observation, in manifest order) into flat latents [n, Dz]. A recurrent
+    /// encoder also takes the previous latents [n, Dz] and controls [n, Du].
+    pub fn encode(
+        &mut self,
+        n: usize,
+        obs: &[ObsData<'_>],
+        previous: Option<(&[f32], &[f32])>,
+    ) -> Result<Vec<f32>> {
         let m = &self.manifest;
         let mut inputs: Vec<(String, ort::session::SessionInputValue<'_>)> = Vec::new();
+        if let (Some((z_prev, u_prev)), Some(c)) = (previous, &m.encoder.control_input) {
+            inputs.extend(split_latent(&m.latent, &m.encoder.state_inputs, n, z_prev)?);
+            inputs.push((c.clone(), tensor(vec![n, m.control.dim], u_prev)?));
+        } else if self.is_recurrent() {
+            return Err(Error::Internal(
+                "a recurrent encoder needs the previous latent and control".into(),
+            ));
+        }
         for (o, data) in m.observations.iter().zip(obs) {
             let mut shape = vec![n];
             shape.extend(&o.shape);

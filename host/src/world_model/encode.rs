@@ -82,6 +82,96 @@ fn read_observations(npz: &mut Npz, bundle: &Bundle, n: usize) -> Result<Vec<Obs
     Ok(out)
 }
 
+/// Observation rows gathered for one encoder call.
+enum Gathered {
+    F32(Vec<f32>),
+    U8(Vec<u8>),
+}
+
+struct GatheredObs(Vec<Gathered>);
+
+impl GatheredObs {
+    fn views(&self) -> Vec<ObsData<'_>> {
+        self.0
+            .iter()
+            .map(|g| match g {
+                Gathered::F32(v) => ObsData::F32(v),
+                Gathered::U8(v) => ObsData::U8(v),
+            })
+            .collect()
+    }
+}
+
+fn gather_obs(bundle: &Bundle, obs: &[ObsArray], rows: &[usize]) -> GatheredObs {
+    fn pick<T: Copy>(a: &ArrayD<T>, per: usize, rows: &[usize]) -> Vec<T> {
+        let flat = a.as_slice().expect("standard layout");
+        rows.iter()
+            .flat_map(|&r| flat[r * per..(r + 1) * per].iter().copied())
+            .collect()
+    }
+    GatheredObs(
+        obs.iter()
+            .zip(&bundle.manifest.observations)
+            .map(|(a, o)| {
+                let per: usize = o.shape.iter().product();
+                match a {
+                    ObsArray::F32(a) => Gathered::F32(pick(a, per, rows)),
+                    ObsArray::U8(a) => Gathered::U8(pick(a, per, rows)),
+                }
+            })
+            .collect(),
+    )
+}
+
+/// Runs a recurrent encoder time step by time step, all episodes of the
+/// file side by side: step t of every episode that long goes in one batch.
+/// Each episode starts from zero latent and zero control.
+fn encode_recurrent(
+    bundle: &mut Bundle,
+    obs: &[ObsArray],
+    u: &[f32],
+    starts: &[usize],
+    n: usize,
+    report: &dyn Report,
+) -> Result<Vec<f32>> {
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let mut z_all = vec![0.0f32; n * dz];
+    let lengths: Vec<usize> = starts
+        .iter()
+        .enumerate()
+        .map(|(k, &s)| starts.get(k + 1).copied().unwrap_or(n) - s)
+        .collect();
+    let longest = lengths.iter().copied().max().unwrap_or(0);
+    let mut done = 0usize;
+    for t in 0..longest {
+        let active: Vec<usize> = (0..starts.len())
+            .filter(|&e| lengths[e] > t)
+            .map(|e| starts[e] + t)
+            .collect();
+        for chunk in active.chunks(BATCH) {
+            let mut z_prev = vec![0.0f32; chunk.len() * dz];
+            let mut u_prev = vec![0.0f32; chunk.len() * du];
+            if t > 0 {
+                for (k, &r) in chunk.iter().enumerate() {
+                    z_prev[k * dz..(k + 1) * dz].copy_from_slice(&z_all[(r - 1) * dz..r * dz]);
+                    u_prev[k * du..(k + 1) * du].copy_from_slice(&u[(r - 1) * du..r * du]);
+                }
+            }
+            let z = bundle.encode(
+                chunk.len(),
+                &gather_obs(bundle, obs, chunk).views(),
+                Some((&z_prev, &u_prev)),
+            )?;
+            for (k, &r) in chunk.iter().enumerate() {
+                z_all[r * dz..(r + 1) * dz].copy_from_slice(&z[k * dz..(k + 1) * dz]);
+            }
+            done += chunk.len();
+            report.position(done as u64, n as u64, "");
+        }
+    }
+    Ok(z_all)
+}
+
 /// Start row of each run of equal episode ids, refusing an id that comes back.
 fn episode_starts(path: &Path, episode: &[i64]) -> Result<Vec<usize>> {
     let mut starts = vec![0];
@@ -134,28 +224,22 @@ pub fn encode_observations(
     let u_all: Vec<f32> = u_all.iter().copied().collect();
 
     let dz = bundle.dz();
-    let mut z_all = Vec::with_capacity(n * dz);
     report.stage("encoding", n as u64);
-    for start in (0..n).step_by(BATCH) {
-        let end = (start + BATCH).min(n);
-        let views: Vec<ObsData<'_>> = obs
-            .iter()
-            .zip(&bundle.manifest.observations)
-            .map(|(a, o)| {
-                let per: usize = o.shape.iter().product();
-                match a {
-                    ObsArray::F32(a) => ObsData::F32(
-                        &a.as_slice().expect("standard layout")[start * per..end * per],
-                    ),
-                    ObsArray::U8(a) => {
-                        ObsData::U8(&a.as_slice().expect("standard layout")[start * per..end * per])
-                    }
-                }
-            })
-            .collect();
-        z_all.extend(bundle.encode(end - start, &views)?);
-        report.position(end as u64, n as u64, "");
-    }
+    let z_all = if bundle.is_recurrent() {
+        encode_recurrent(bundle, &obs, &u_all, &starts, n, report)?
+    } else {
+        let mut z_all = Vec::with_capacity(n * dz);
+        for start in (0..n).step_by(BATCH) {
+            let rows: Vec<usize> = (start..(start + BATCH).min(n)).collect();
+            z_all.extend(bundle.encode(
+                rows.len(),
+                &gather_obs(bundle, &obs, &rows).views(),
+                None,
+            )?);
+            report.position((start + rows.len()) as u64, n as u64, "");
+        }
+        z_all
+    };
     report.finish();
 
     let rows: Vec<usize> = (0..n.saturating_sub(1))

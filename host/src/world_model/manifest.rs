@@ -28,12 +28,25 @@ pub struct Observation {
     pub dtype: Dtype,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PartKind {
+    #[default]
+    Continuous,
+    /// Groups of class probabilities or one-hot modes, shape [groups, classes].
+    /// The encoder and dynamics outputs named for it are what is scored (mode
+    /// or probabilities); the JVP graph's are the differentiable ones.
+    Categorical,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LatentPart {
     pub name: String,
     /// Per-sample shape, without the batch dimension; flattened row-major.
     pub shape: Vec<usize>,
+    #[serde(default)]
+    pub kind: PartKind,
 }
 
 impl LatentPart {
@@ -53,7 +66,11 @@ pub struct Control {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EncoderKind {
+    /// `obs -> z`.
     Markov,
+    /// `(z_prev, u_prev, obs) -> z`, DreamerV3-style; the state starts at
+    /// zeros (latent and control) at each episode start.
+    Recurrent,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,6 +82,12 @@ pub struct EncoderGraph {
     pub observation_inputs: BTreeMap<String, String>,
     /// Latent part -> ONNX output name.
     pub latent_outputs: BTreeMap<String, String>,
+    /// Recurrent only: latent part -> ONNX input of the previous latent.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub state_inputs: BTreeMap<String, String>,
+    /// Recurrent only: the ONNX input of the previous control.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_input: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -166,6 +189,21 @@ impl Manifest {
             Ok(())
         };
         check_parts("encoder.latent_outputs", &self.encoder.latent_outputs)?;
+        let e = &self.encoder;
+        match e.kind {
+            EncoderKind::Markov if !e.state_inputs.is_empty() || e.control_input.is_some() => {
+                return Err("a markov encoder takes no `state_inputs` or `control_input`; use \"kind\": \"recurrent\"".into());
+            }
+            EncoderKind::Recurrent => {
+                check_parts("encoder.state_inputs", &e.state_inputs)?;
+                if e.control_input.is_none() {
+                    return Err(
+                        "a recurrent encoder needs `control_input` (the previous control)".into(),
+                    );
+                }
+            }
+            EncoderKind::Markov => {}
+        }
         for o in &self.observations {
             if !self.encoder.observation_inputs.contains_key(&o.name) {
                 return Err(format!(

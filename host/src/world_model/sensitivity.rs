@@ -12,6 +12,7 @@ use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
+use super::manifest::PartKind;
 use super::Bundle;
 use crate::progress::Report;
 use crate::{Error, Registry, Result, TransitionSet};
@@ -217,6 +218,17 @@ impl Samples {
 
 const BATCH: usize = 1024;
 
+/// F(z, u) in the outputs derivatives are taken on: the JVP graph's primal
+/// outputs when there is one (for a categorical part, the probabilities
+/// rather than the one-hot mode), the dynamics graph's otherwise.
+fn differentiable(bundle: &mut Bundle, n: usize, z: &[f32], u: &[f32]) -> Result<Vec<f32>> {
+    let zeros = vec![0.0f32; u.len()];
+    match bundle.jvp(n, z, u, &zeros)? {
+        Some((f, _)) => Ok(f),
+        None => bundle.predict(n, z, u),
+    }
+}
+
 /// The directional derivative J_u F v for a batch, by JVP graph or finite
 /// differences. The step is relative to the control range; at a bound the
 /// difference is one-sided (second order) and stays inside the bounds.
@@ -242,8 +254,8 @@ fn directional(
         / du as f64;
     let h = h as f32;
     let shifted = |s: f32| -> Vec<f32> { u.iter().zip(v).map(|(a, b)| a + s * b).collect() };
-    let f_plus = bundle.predict(n, z, &shifted(h))?;
-    let f_minus = bundle.predict(n, z, &shifted(-h))?;
+    let f_plus = differentiable(bundle, n, z, &shifted(h))?;
+    let f_minus = differentiable(bundle, n, z, &shifted(-h))?;
     let dz = bundle.dz();
     let mut out = vec![0.0f32; n * dz];
     let outside = |i: usize, s: f32| {
@@ -282,9 +294,9 @@ fn directional(
                 .collect()
         };
         let m = idx.len();
-        let f0 = bundle.predict(m, &zs, &us)?;
-        let f1 = bundle.predict(m, &zs, &step(1.0))?;
-        let f2 = bundle.predict(m, &zs, &step(2.0))?;
+        let f0 = differentiable(bundle, m, &zs, &us)?;
+        let f1 = differentiable(bundle, m, &zs, &step(1.0))?;
+        let f2 = differentiable(bundle, m, &zs, &step(2.0))?;
         for (r, (i, s)) in one_sided.iter().enumerate() {
             for d in 0..dz {
                 let k = r * dz + d;
@@ -439,6 +451,21 @@ pub fn check(
         Method::Auto => set.du <= req.probes,
     };
     let use_jvp = bundle.has_jvp();
+    if !use_jvp {
+        if let Some(p) = bundle
+            .manifest
+            .latent
+            .iter()
+            .find(|p| p.kind == PartKind::Categorical)
+        {
+            return Err(Error::Usage(format!(
+                "{} has no JVP graph and its latent part `{}` is categorical: finite differences of a one-hot mode are zero; \
+                 export a JVP graph on the class probabilities",
+                bundle.dir.display(),
+                p.name
+            )));
+        }
+    }
     if req.check_jvp && !use_jvp {
         return Err(Error::Usage(format!(
             "--check-jvp needs a JVP graph; {} has none",
