@@ -3,6 +3,7 @@
     python models/make_fixtures.py
 
 - linear: z = W obs, z' = A z + B u, so ||J_u F||_F^2 = ||B||_F^2 exactly;
+- noisy:  the linear model as a Gaussian prior with std 0.1 (1 + |u_0|);
 - mlp:    tanh MLP encoder and residual tanh MLP dynamics, with a JVP graph;
 - lying:  the mlp graphs under a manifest that declares a wrong latent size;
 - rssm:   a small DreamerV3-style recurrent model: GRU core, categorical
@@ -87,6 +88,29 @@ def linear():
     export_markov_bundle(out, encoder=enc, dynamics=dyn, obs_shape=(OBS,), dz=dz, du=DU, u_low=[-1, -1], u_high=[1, 1])
     reference(out, enc, dyn, observations(1))
     np.savez(os.path.join(out, "b_frobenius.npz"), b_norm2=np.float32((np.asarray(b) ** 2).sum()))
+
+
+def noisy():
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    dz = 4
+    w = jax.random.normal(k[0], (OBS, dz), jnp.float32) * 0.5
+    a = jax.random.normal(k[1], (dz, dz), jnp.float32) * 0.3
+    b = jax.random.normal(k[2], (DU, dz), jnp.float32)
+
+    def enc(obs):
+        return obs @ w
+
+    def dyn(z, u):
+        return z @ a + u @ b
+
+    def std(z, u):
+        return 0.1 * (1.0 + jnp.abs(u[:, :1])) * jnp.ones_like(z)
+
+    out = os.path.join(OUT, "noisy")
+    export_markov_bundle(out, encoder=enc, dynamics=dyn, obs_shape=(OBS,), dz=dz, du=DU, u_low=[-1, -1], u_high=[1, 1],
+                         prior_std=std)
+    obs_set = observations(4)
+    np.savez(os.path.join(out, "obs.npz"), **obs_set)
 
 
 def mlp():
@@ -208,6 +232,7 @@ def rssm():
 
 if __name__ == "__main__":
     linear()
+    noisy()
     mlp()
     lying()
     rssm()

@@ -42,11 +42,18 @@ def jvp_of(dynamics):
     return jvp
 
 
-def export_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low, u_high, name=None, obs_name="obs"):
+def export_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low, u_high, name=None, obs_name="obs",
+                         prior_std=None):
+    """`prior_std(z, u) -> std[B, dz]`, if given, makes the dynamics a Gaussian
+    prior with mean `dynamics(z, u)`; `oodtool encode --samples K` samples it."""
     os.makedirs(out_dir, exist_ok=True)
     obs_spec = ("B",) + tuple(obs_shape)
     _save(encoder, [obs_spec], [obs_name], ["z"], os.path.join(out_dir, "encoder.onnx"))
-    _save(dynamics, [("B", dz), ("B", du)], ["z", "u"], ["z_pred"], os.path.join(out_dir, "dynamics.onnx"))
+    if prior_std is None:
+        _save(dynamics, [("B", dz), ("B", du)], ["z", "u"], ["z_pred"], os.path.join(out_dir, "dynamics.onnx"))
+    else:
+        _save(lambda z, u: (dynamics(z, u), prior_std(z, u)), [("B", dz), ("B", du)], ["z", "u"], ["z_pred", "z_std"],
+              os.path.join(out_dir, "dynamics.onnx"))
     _save(jvp_of(dynamics), [("B", dz), ("B", du), ("B", du)], ["z", "u", "v"], ["z_pred", "jvp"],
           os.path.join(out_dir, "jvp.onnx"))
     manifest = {
@@ -67,6 +74,7 @@ def export_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low
             "latent_inputs": {"z": "z"},
             "control_input": "u",
             "latent_outputs": {"z": "z_pred"},
+            **({"prior": {"z": {"kind": "gaussian", "mean": "z_pred", "std": "z_std"}}} if prior_std else {}),
         },
         "jvp": {
             "file": "jvp.onnx",
@@ -129,6 +137,7 @@ def export_recurrent_bundle(out_dir, *, observe, imagine, imagine_diff, obs_shap
             "latent_inputs": {"deter": "deter", "stoch": "stoch"},
             "control_input": "u",
             "latent_outputs": {"deter": "deter_next", "stoch": "stoch_mode_next"},
+            "prior": {"stoch": {"kind": "categorical", "probs": "stoch_probs_next"}},
         },
         "jvp": {
             "file": "jvp.onnx",

@@ -21,7 +21,14 @@ fn open(name: &str) -> Bundle {
 fn encoded(name: &str, dir: &Path) -> TransitionSet {
     let mut b = open(name);
     let out = dir.join(format!("{name}.npz"));
-    encode_file(&mut b, &fixture(name).join("obs.npz"), &out, &NoReport).unwrap();
+    encode_file(
+        &mut b,
+        &fixture(name).join("obs.npz"),
+        &out,
+        None,
+        &NoReport,
+    )
+    .unwrap();
     TransitionSet::load(&out).unwrap()
 }
 
@@ -538,6 +545,7 @@ fn the_recurrent_encoder_carries_state_within_and_resets_between_episodes() {
         &mut b,
         &d.join("shuffled.npz"),
         &d.join("shuffled_tr.npz"),
+        None,
         &NoReport,
     )
     .unwrap();
@@ -632,4 +640,103 @@ fn sensitivity_of_the_recurrent_model_is_taken_on_the_probabilities() {
     .unwrap_err()
     .to_string();
     assert!(err.contains("categorical") && err.contains("JVP"), "{err}");
+}
+
+fn sampled(name: &str, d: &Path, k: usize) -> (TransitionSet, Vec<i64>) {
+    let mut b = open(name);
+    let out = d.join(format!("{name}_samples.npz"));
+    encode_file(
+        &mut b,
+        &fixture(name).join("obs.npz"),
+        &out,
+        Some((k, 7)),
+        &NoReport,
+    )
+    .unwrap();
+    let mut r = ndarray_npy::NpzReader::new(fs::File::open(&out).unwrap()).unwrap();
+    let sample: ndarray::Array1<i64> = r.by_name("sample").unwrap();
+    (TransitionSet::load(&out).unwrap(), sample.to_vec())
+}
+
+#[test]
+fn sampled_successors_follow_the_gaussian_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let k = 400;
+    let mean = encoded("noisy", dir.path());
+    let (s, sample) = sampled("noisy", dir.path(), k);
+    assert_eq!(s.n, mean.n * k);
+    assert_eq!(&sample[..3], &[0, 1, 2]);
+    let dz = mean.dz;
+    for i in 0..mean.n {
+        let std = 0.1 * (1.0 + f64::from(mean.u[i * mean.du]).abs());
+        assert_eq!(
+            &s.z[i * k * dz..(i * k + 1) * dz],
+            &mean.z[i * dz..(i + 1) * dz]
+        );
+        for c in 0..dz {
+            let draws: Vec<f64> = (0..k)
+                .map(|j| f64::from(s.z_pred[(i * k + j) * dz + c]))
+                .collect();
+            let m = draws.iter().sum::<f64>() / k as f64;
+            let sd = (draws.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (k as f64 - 1.0)).sqrt();
+            let want = f64::from(mean.z_pred[i * dz + c]);
+            assert!(
+                (m - want).abs() < 5.0 * std / (k as f64).sqrt(),
+                "transition {i} dim {c}: mean {m} vs {want}"
+            );
+            assert!(
+                (sd / std - 1.0).abs() < 0.25,
+                "transition {i} dim {c}: std {sd} vs {std}"
+            );
+        }
+    }
+}
+
+#[test]
+fn sampled_successors_follow_the_categorical_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let k = 300;
+    let mean = encoded("rssm", dir.path());
+    let (s, _) = sampled("rssm", dir.path(), k);
+    let (dz, deter) = (mean.dz, 16);
+    let mut b = open("rssm");
+    let (_, params) = b.predict_prior(mean.n, &mean.z, &mean.u).unwrap();
+    let probs = &params["stoch_probs_next"];
+    for i in 0..mean.n {
+        for j in 0..k {
+            let row = &s.z_pred[(i * k + j) * dz..(i * k + j + 1) * dz];
+            assert_eq!(
+                &row[..deter],
+                &mean.z_pred[i * dz..i * dz + deter],
+                "deter is deterministic"
+            );
+            for g in row[deter..].chunks_exact(4) {
+                assert_eq!(g.iter().filter(|&&x| x == 1.0).count(), 1);
+                assert_eq!(g.iter().sum::<f32>(), 1.0);
+            }
+        }
+        for c in 0..16 {
+            let freq = (0..k)
+                .map(|j| f64::from(s.z_pred[(i * k + j) * dz + deter + c]))
+                .sum::<f64>()
+                / k as f64;
+            let p = f64::from(probs[i * 16 + c]);
+            assert!(
+                (freq - p).abs() < 5.0 * (p * (1.0 - p) / k as f64).sqrt() + 1e-9,
+                "transition {i} class {c}: {freq} vs {p}"
+            );
+        }
+    }
+    let mut b = open("mlp");
+    let err = encode_file(
+        &mut b,
+        &fixture("mlp").join("obs.npz"),
+        &dir.path().join("x.npz"),
+        Some((3, 0)),
+        &NoReport,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("no prior"), "{err}");
+    assert!(!dir.path().join("x.npz").exists());
 }

@@ -23,6 +23,13 @@ pub struct EncodeArgs {
     pub obs: PathBuf,
     #[arg(long, value_name = "NPZ")]
     pub out: PathBuf,
+    /// Write K successors per transition sampled from the prior the manifest
+    /// declares (seeded by --seed), instead of the mean/mode; rows of one
+    /// transition are consecutive and numbered by a `sample` key.
+    #[arg(long, value_name = "K")]
+    pub samples: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// Threads ONNX Runtime may use per graph run.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
@@ -35,7 +42,13 @@ pub fn run(args: EncodeArgs) -> anyhow::Result<()> {
             intra_threads: args.threads,
         },
     )?;
-    let s = encode_file(&mut bundle, &args.obs, &args.out, &Bars::new())?;
+    let s = encode_file(
+        &mut bundle,
+        &args.obs,
+        &args.out,
+        args.samples.map(|k| (k, args.seed)),
+        &Bars::new(),
+    )?;
     if s.out_of_bounds > 0 {
         eprintln!(
             "warning: {} of {} transitions have a control outside the bundle's bounds",

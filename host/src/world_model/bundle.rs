@@ -7,7 +7,9 @@ use ort::session::Session;
 use ort::value::{Outlet, Tensor, TensorElementType};
 use sha2::{Digest, Sha256};
 
-use super::manifest::{Dtype, LatentPart, Manifest, MANIFEST_FILE};
+use std::collections::BTreeMap;
+
+use super::manifest::{Dtype, LatentPart, Manifest, Prior, MANIFEST_FILE};
 use super::runtime::environment;
 use crate::{Error, Result};
 
@@ -28,6 +30,9 @@ pub enum ObsData<'a> {
     F32(&'a [f32]),
     U8(&'a [u8]),
 }
+
+/// The prior's parameter arrays, by ONNX output name, each [n, part size].
+pub type PriorParams = BTreeMap<String, Vec<f32>>;
 
 pub struct Bundle {
     pub dir: PathBuf,
@@ -289,6 +294,23 @@ impl Bundle {
                 &format!("predicted latent part `{p}`"),
             )?;
         }
+        for (p, prior) in &d.prior {
+            let outs: Vec<&String> = match prior {
+                Prior::Gaussian { mean, std } => vec![mean, std],
+                Prior::Categorical { probs } => vec![probs],
+            };
+            for o in outs {
+                check_outlet(
+                    &file,
+                    self.dynamics.outputs(),
+                    "output",
+                    o,
+                    &part(p).shape,
+                    f32t,
+                    &format!("prior of latent part `{p}`"),
+                )?;
+            }
+        }
         let mut mapped: Vec<&str> = d.latent_inputs.values().map(String::as_str).collect();
         mapped.push(&d.control_input);
         check_all_inputs_mapped(&file, &self.dynamics, &mapped)?;
@@ -414,6 +436,43 @@ impl Bundle {
         let file = self.dir.join(&d.file);
         let outputs = self.dynamics.run(inputs).map_err(|e| run_error(&file, e))?;
         gather(&file, &outputs, &m.latent, &d.latent_outputs, n)
+    }
+
+    /// F(z, u) and the prior's parameters, one flat array [n, part size]
+    /// per output the manifest's `dynamics.prior` names, by output name.
+    pub fn predict_prior(
+        &mut self,
+        n: usize,
+        z: &[f32],
+        u: &[f32],
+    ) -> Result<(Vec<f32>, PriorParams)> {
+        let m = &self.manifest;
+        let d = &m.dynamics;
+        let mut inputs = split_latent(&m.latent, &d.latent_inputs, n, z)?;
+        inputs.push((d.control_input.clone(), tensor(vec![n, m.control.dim], u)?));
+        let file = self.dir.join(&d.file);
+        let outputs = self.dynamics.run(inputs).map_err(|e| run_error(&file, e))?;
+        let z_pred = gather(&file, &outputs, &m.latent, &d.latent_outputs, n)?;
+        let mut params = BTreeMap::new();
+        for prior in d.prior.values() {
+            let names: Vec<&String> = match prior {
+                Prior::Gaussian { mean, std } => vec![mean, std],
+                Prior::Categorical { probs } => vec![probs],
+            };
+            for name in names {
+                let value = outputs.get(name.as_str()).ok_or_else(|| {
+                    Error::Internal(format!(
+                        "{}: the graph produced no output `{name}`",
+                        file.display()
+                    ))
+                })?;
+                let (_, data) = value.try_extract_tensor::<f32>().map_err(|e| {
+                    Error::Internal(format!("{}: output `{name}`: {e}", file.display()))
+                })?;
+                params.insert(name.clone(), data.to_vec());
+            }
+        }
+        Ok((z_pred, params))
     }
 
     /// (F(z, u), J_u F(z, u) v) for a batch; `None` without a JVP graph.

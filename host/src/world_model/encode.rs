@@ -40,6 +40,8 @@ pub struct Encoded {
     pub t: Vec<i64>,
     /// Rows of the observation file that became transitions.
     pub rows: Vec<usize>,
+    /// With sampled successors: which draw each row is.
+    pub sample: Option<Vec<i64>>,
     pub summary: EncodeSummary,
 }
 
@@ -315,20 +317,27 @@ pub fn encode_observations(
             episode: rows.iter().map(|&i| episode[i]).collect(),
             t: rows.iter().map(|&i| (i - start_of[i]) as i64).collect(),
             rows,
+            sample: None,
             summary,
         },
         npz,
     ))
 }
 
-/// Encodes `obs_path` and writes the transitions to `out` atomically.
+/// Encodes `obs_path` and writes the transitions to `out` atomically; with
+/// `samples = Some((k, seed))`, k sampled successors per transition.
 pub fn encode_file(
     bundle: &mut Bundle,
     obs_path: &Path,
     out: &Path,
+    samples: Option<(usize, u64)>,
     report: &dyn Report,
 ) -> Result<EncodeSummary> {
     let (enc, mut npz) = encode_observations(bundle, obs_path, report)?;
+    let enc = match samples {
+        Some((k, seed)) => super::sampling::sample_successors(bundle, enc, k, seed)?,
+        None => enc,
+    };
     let (dz, du, m) = (bundle.dz(), bundle.du(), enc.rows.len());
     let mut extra = Vec::new();
     for key in &enc.summary.passthrough {
@@ -350,6 +359,10 @@ pub fn encode_file(
         w.add_array("episode", &Array1::from(enc.episode.clone()))
             .map_err(e)?;
         w.add_array("t", &Array1::from(enc.t.clone())).map_err(e)?;
+        if let Some(sample) = &enc.sample {
+            w.add_array("sample", &Array1::from(sample.clone()))
+                .map_err(e)?;
+        }
         for (key, a) in &extra {
             a.write(&mut w, key).map_err(e)?;
         }

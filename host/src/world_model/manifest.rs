@@ -97,6 +97,20 @@ pub struct DynamicsGraph {
     pub latent_inputs: BTreeMap<String, String>,
     pub control_input: String,
     pub latent_outputs: BTreeMap<String, String>,
+    /// Stochastic dynamics: the prior's parameters per latent part, for
+    /// `encode --samples`. Parts without an entry are deterministic.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub prior: BTreeMap<String, Prior>,
+}
+
+/// The outputs holding a latent part's prior distribution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Prior {
+    /// Independent Gaussians: mean and standard deviation, each of the part's shape.
+    Gaussian { mean: String, std: String },
+    /// Class probabilities [groups, classes]; a sample is one-hot per group.
+    Categorical { probs: String },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -214,6 +228,18 @@ impl Manifest {
         }
         check_parts("dynamics.latent_inputs", &self.dynamics.latent_inputs)?;
         check_parts("dynamics.latent_outputs", &self.dynamics.latent_outputs)?;
+        for (p, prior) in &self.dynamics.prior {
+            let Some(part) = self.latent.iter().find(|l| &l.name == p) else {
+                return Err(format!(
+                    "`dynamics.prior` names `{p}`, which is not a latent part"
+                ));
+            };
+            if matches!(prior, Prior::Categorical { .. })
+                && (part.kind != PartKind::Categorical || part.shape.len() != 2)
+            {
+                return Err(format!("`dynamics.prior.{p}` is categorical, but part `{p}` is not a categorical [groups, classes] part"));
+            }
+        }
         if let Some(j) = &self.jvp {
             check_parts("jvp.latent_inputs", &j.latent_inputs)?;
             check_parts("jvp.latent_outputs", &j.latent_outputs)?;

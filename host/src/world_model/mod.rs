@@ -5,6 +5,7 @@ pub mod bundle;
 pub mod encode;
 pub mod manifest;
 pub mod runtime;
+pub mod sampling;
 pub mod sensitivity;
 
 pub use bundle::{Bundle, BundleOptions};
