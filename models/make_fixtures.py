@@ -71,7 +71,8 @@ def reference(out_dir, encoder, dynamics, obs_set):
     )
 
 
-def linear():
+def linear_model():
+    """z = W obs, z' = A z + B u, from fixed seeds; returns (enc, dyn, B, dz)."""
     k = jax.random.split(jax.random.PRNGKey(0), 3)
     dz = 4
     w = jax.random.normal(k[0], (OBS, dz), jnp.float32) * 0.5
@@ -84,6 +85,11 @@ def linear():
     def dyn(z, u):
         return z @ a + u @ b
 
+    return enc, dyn, b, dz
+
+
+def linear():
+    enc, dyn, b, dz = linear_model()
     out = os.path.join(OUT, "linear")
     export_markov_bundle(out, encoder=enc, dynamics=dyn, obs_shape=(OBS,), dz=dz, du=DU, u_low=[-1, -1], u_high=[1, 1])
     reference(out, enc, dyn, observations(1))
@@ -91,17 +97,7 @@ def linear():
 
 
 def noisy():
-    k = jax.random.split(jax.random.PRNGKey(0), 3)
-    dz = 4
-    w = jax.random.normal(k[0], (OBS, dz), jnp.float32) * 0.5
-    a = jax.random.normal(k[1], (dz, dz), jnp.float32) * 0.3
-    b = jax.random.normal(k[2], (DU, dz), jnp.float32)
-
-    def enc(obs):
-        return obs @ w
-
-    def dyn(z, u):
-        return z @ a + u @ b
+    enc, dyn, _, dz = linear_model()
 
     def std(z, u):
         return 0.1 * (1.0 + jnp.abs(u[:, :1])) * jnp.ones_like(z)
@@ -109,8 +105,7 @@ def noisy():
     out = os.path.join(OUT, "noisy")
     export_markov_bundle(out, encoder=enc, dynamics=dyn, obs_shape=(OBS,), dz=dz, du=DU, u_low=[-1, -1], u_high=[1, 1],
                          prior_std=std)
-    obs_set = observations(4)
-    np.savez(os.path.join(out, "obs.npz"), **obs_set)
+    np.savez(os.path.join(out, "obs.npz"), **observations(4))
 
 
 def mlp():

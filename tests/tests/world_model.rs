@@ -141,39 +141,43 @@ fn hutchinson_converges_to_the_exact_norm_like_one_over_sqrt_p() {
     assert!(errors.last().unwrap().1 < 0.15, "{errors:?}");
 }
 
-#[test]
-fn jvp_graph_and_finite_differences_agree_on_the_mlp() {
+/// The JVP graph agrees with finite differences (1e-3 relative, every
+/// sample) and with the Jacobian JAX computed for the fixture.
+fn jvp_agrees_with_differences_and_jax(name: &str) -> TransitionSet {
     let dir = tempfile::tempdir().unwrap();
-    let set = encoded("mlp", dir.path());
-    let (report, samples) = run(
-        "mlp",
-        &set,
-        &Request {
-            check_jvp: true,
-            k: 5,
-            ..Request::default()
-        },
-    );
+    let set = encoded(name, dir.path());
+    let req = Request {
+        check_jvp: true,
+        k: 5,
+        ..Request::default()
+    };
+    let (report, samples) = run(name, &set, &req);
     let c = report.jvp_check.unwrap();
     assert_eq!(
         c.disagreeing, 0,
-        "max relative error {}",
+        "{name}: max relative error {}",
         c.max_relative_error
     );
-    assert!(c.max_relative_error < 1e-3);
     let fd = samples.fd_norm2.unwrap();
-    let reference = npz_f32(&fixture("mlp").join("reference.npz"), "jac_norm2");
+    let reference = npz_f32(&fixture(name).join("reference.npz"), "jac_norm2");
     for i in 0..set.n {
+        let want = f64::from(reference[i]);
         assert!(
-            (samples.norm2[i] - f64::from(reference[i])).abs()
-                < 1e-4 * f64::from(reference[i]).max(1.0),
-            "sample {i}"
+            (samples.norm2[i] - want).abs() < 1e-4 * want.max(1.0),
+            "{name} sample {i}: {} vs {want}",
+            samples.norm2[i]
         );
         assert!(
             ((fd[i] - samples.norm2[i]) / samples.norm2[i]).abs() < 1e-3,
-            "sample {i}"
+            "{name} sample {i}"
         );
     }
+    set
+}
+
+#[test]
+fn jvp_graph_and_finite_differences_agree_on_the_mlp() {
+    jvp_agrees_with_differences_and_jax("mlp");
 }
 
 #[test]
@@ -595,30 +599,8 @@ fn the_recurrent_encoder_carries_state_within_and_resets_between_episodes() {
 
 #[test]
 fn sensitivity_of_the_recurrent_model_is_taken_on_the_probabilities() {
+    let set = jvp_agrees_with_differences_and_jax("rssm");
     let dir = tempfile::tempdir().unwrap();
-    let set = encoded("rssm", dir.path());
-    let (report, samples) = run(
-        "rssm",
-        &set,
-        &Request {
-            check_jvp: true,
-            k: 5,
-            ..Request::default()
-        },
-    );
-    let c = report.jvp_check.unwrap();
-    assert_eq!(
-        c.disagreeing, 0,
-        "max relative error {}",
-        c.max_relative_error
-    );
-    let reference = npz_f32(&fixture("rssm").join("reference.npz"), "jac_norm2");
-    for (i, (&ours, &want)) in samples.norm2.iter().zip(&reference).enumerate() {
-        assert!(
-            (ours - f64::from(want)).abs() < 1e-4 * f64::from(want).max(1.0),
-            "sample {i}: {ours} vs {want}"
-        );
-    }
     // Without the JVP graph, a one-hot mode would give a zero derivative: refused.
     let copy = copy_bundle("rssm", dir.path());
     let mut manifest: serde_json::Value =
