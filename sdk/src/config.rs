@@ -31,14 +31,20 @@ impl ConfigKey {
 /// message names the key.
 pub fn parse_config<C: DeserializeOwned>(json: &str) -> Result<C, PluginError> {
     let json = if json.trim().is_empty() { "{}" } else { json };
-    serde_json::from_str(json).map_err(|e| {
-        let msg = e.to_string();
+    let mut de = serde_json::Deserializer::from_str(json);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let msg = e.into_inner().to_string();
         // serde_json appends " at line L column C", which means nothing to a
         // user who typed `--config k=20`.
         let msg = match msg.rfind(" at line ") {
             Some(pos) => msg[..pos].to_owned(),
             None => msg,
         };
-        PluginError::new(crate::ErrorKind::Config, msg)
+        if path.is_empty() || path == "." || msg.contains(&format!("`{path}`")) {
+            PluginError::new(crate::ErrorKind::Config, msg)
+        } else {
+            PluginError::config(&path, msg)
+        }
     })
 }

@@ -1,0 +1,188 @@
+//! Training one member by Gaussian negative log-likelihood with candle's
+//! autodiff and AdamW, with early stopping on the held-out part.
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use oodtool_sdk::PluginError;
+use rand::{rngs::StdRng, seq::SliceRandom};
+
+use crate::mlp::{floored, Layer, Mlp};
+use crate::EnsembleConfig;
+
+/// Standardized training data: inputs (z, u) and targets z_pred, row-major.
+pub struct Data {
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+    pub din: usize,
+    pub dz: usize,
+}
+
+fn err(e: candle_core::Error) -> PluginError {
+    PluginError::fit(format!("candle: {e}"))
+}
+
+fn rows(v: &[f32], w: usize, idx: &[usize]) -> Vec<f32> {
+    idx.iter()
+        .flat_map(|&i| v[i * w..(i + 1) * w].iter().copied())
+        .collect()
+}
+
+/// Mean NLL of `idx` under `mlp`, with the plain forward pass.
+pub fn nll(mlp: &Mlp, data: &Data, idx: &[usize], floor: f32) -> f64 {
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let dz = data.dz;
+    let mut total = 0.0f64;
+    for chunk in idx.chunks(1024) {
+        let x = rows(&data.x, data.din, chunk);
+        let out = mlp.forward(&x, chunk.len(), &mut a, &mut b);
+        for (r, &i) in chunk.iter().enumerate() {
+            for k in 0..dz {
+                let mean = out[r * 2 * dz + k];
+                let lv = floored(out[r * 2 * dz + dz + k], floor);
+                let e = data.y[i * dz + k] - mean;
+                total += 0.5 * f64::from(lv + e * e * (-lv).exp());
+            }
+        }
+    }
+    total / (idx.len() * dz) as f64
+}
+
+struct Params {
+    vars: Vec<(Var, Var)>,
+}
+
+impl Params {
+    fn new(mlp: &Mlp, dev: &Device) -> Result<Params, PluginError> {
+        let vars = mlp
+            .layers
+            .iter()
+            .map(|l| {
+                Ok((
+                    Var::from_slice(&l.w, (l.n_in, l.n_out), dev)?,
+                    Var::from_slice(&l.b, l.n_out, dev)?,
+                ))
+            })
+            .collect::<candle_core::Result<Vec<_>>>()
+            .map_err(err)?;
+        Ok(Params { vars })
+    }
+
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let last = self.vars.len() - 1;
+        let mut h = x.clone();
+        for (i, (w, b)) in self.vars.iter().enumerate() {
+            h = h.matmul(w.as_tensor())?.broadcast_add(b.as_tensor())?;
+            if i < last {
+                h = h.silu()?;
+            }
+        }
+        Ok(h)
+    }
+
+    fn to_mlp(&self) -> Result<Mlp, PluginError> {
+        let layers = self
+            .vars
+            .iter()
+            .map(|(w, b)| {
+                let (n_in, n_out) = w.as_tensor().dims2()?;
+                Ok(Layer {
+                    n_in,
+                    n_out,
+                    w: w.as_tensor().flatten_all()?.to_vec1()?,
+                    b: b.as_tensor().to_vec1()?,
+                })
+            })
+            .collect::<candle_core::Result<Vec<_>>>()
+            .map_err(err)?;
+        Ok(Mlp { layers })
+    }
+
+    fn all(&self) -> Vec<Var> {
+        self.vars
+            .iter()
+            .flat_map(|(w, b)| [w.clone(), b.clone()])
+            .collect()
+    }
+}
+
+/// floor + softplus(raw - floor), stable for large |raw - floor|.
+fn soft_floor(raw: &Tensor, floor: f64) -> candle_core::Result<Tensor> {
+    let x = raw.affine(1.0, -floor)?;
+    let softplus = (x.relu()? + x.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?;
+    softplus.affine(1.0, floor)
+}
+
+/// Trains `mlp` on the rows `train` (with repeats, for a bootstrap sample),
+/// stopping early on `held_out`; `epoch_done(e)` is called after each epoch
+/// and may stop the run with an error.
+pub fn train(
+    mlp: Mlp,
+    data: &Data,
+    train: &[usize],
+    held_out: &[usize],
+    cfg: &EnsembleConfig,
+    rng: &mut StdRng,
+    epoch_done: &mut dyn FnMut(usize) -> Result<(), PluginError>,
+) -> Result<Mlp, PluginError> {
+    let dev = Device::Cpu;
+    let params = Params::new(&mlp, &dev)?;
+    let mut opt = AdamW::new(
+        params.all(),
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        },
+    )
+    .map_err(err)?;
+    let dz = data.dz;
+    let floor = f64::from(cfg.min_log_var);
+    let mut order = train.to_vec();
+    let mut best = (f64::INFINITY, mlp);
+    let mut stale = 0;
+    for epoch in 0..cfg.epochs {
+        order.shuffle(rng);
+        for chunk in order.chunks(cfg.batch) {
+            let x = Tensor::from_vec(
+                rows(&data.x, data.din, chunk),
+                (chunk.len(), data.din),
+                &dev,
+            )
+            .map_err(err)?;
+            let y =
+                Tensor::from_vec(rows(&data.y, dz, chunk), (chunk.len(), dz), &dev).map_err(err)?;
+            let loss = (|| {
+                let out = params.forward(&x)?;
+                let mean = out.narrow(1, 0, dz)?;
+                let log_var = soft_floor(&out.narrow(1, dz, dz)?, floor)?;
+                let sq = (y.clone() - mean)?.sqr()?;
+                let nll = (log_var.clone() + (sq * log_var.neg()?.exp()?)?)?;
+                nll.affine(0.5, 0.0)?.mean_all()
+            })()
+            .map_err(err)?;
+            opt.backward_step(&loss).map_err(err)?;
+        }
+        let current = params.to_mlp()?;
+        if held_out.is_empty() {
+            best = (f64::NAN, current);
+        } else {
+            let score = nll(&current, data, held_out, cfg.min_log_var);
+            if !score.is_finite() {
+                return Err(PluginError::fit(format!(
+                    "held-out NLL is {score} at epoch {epoch}: lower learning_rate"
+                )));
+            }
+            if score < best.0 {
+                best = (score, current);
+                stale = 0;
+            } else {
+                stale += 1;
+            }
+        }
+        epoch_done(epoch)?;
+        if stale >= cfg.patience {
+            break;
+        }
+    }
+    Ok(best.1)
+}
