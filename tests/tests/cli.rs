@@ -889,3 +889,109 @@ fn eval_reads_one_labelled_file() {
     assert_eq!(eval["alphas"].as_array().unwrap().len(), 2);
     assert!(eval["auroc"].as_f64().unwrap() > 0.9);
 }
+
+#[test]
+fn the_ensemble_surrogate_end_to_end_and_its_bad_config() {
+    let dir = data_dir();
+    let d = dir.path();
+    let cfg = [
+        "--config",
+        "members=4",
+        "--config",
+        "width=16",
+        "--config",
+        "epochs=8",
+    ];
+    let mut fit = vec![
+        "fit",
+        "--surrogate",
+        "ensemble",
+        "--train",
+        "train.npz",
+        "--out",
+        "det",
+        "--seed",
+        "3",
+    ];
+    fit.extend(cfg);
+    ok(d, &fit);
+    ok(
+        d,
+        &[
+            "calibrate",
+            "--detector",
+            "det",
+            "--data",
+            "cal.npz",
+            "--alpha",
+            "0.1",
+        ],
+    );
+    ok(
+        d,
+        &[
+            "score",
+            "--detector",
+            "det",
+            "--data",
+            "test.npz",
+            "--out",
+            "a.csv",
+        ],
+    );
+    ok(
+        d,
+        &[
+            "score",
+            "--detector",
+            "det",
+            "--data",
+            "test.npz",
+            "--out",
+            "b.csv",
+        ],
+    );
+    assert_eq!(
+        fs::read(d.join("a.csv")).unwrap(),
+        fs::read(d.join("b.csv")).unwrap(),
+        "reloaded detectors score identically"
+    );
+    let eval: serde_json::Value = serde_json::from_str(&ok(
+        d,
+        &[
+            "eval",
+            "--detector",
+            "det",
+            "--id",
+            "test.npz",
+            "--ood",
+            "ood.npz",
+            "--json",
+        ],
+    ))
+    .unwrap();
+    assert!(eval["auroc"].as_f64().unwrap() > 0.8, "{eval}");
+    for (pair, key) in [
+        ("members=1", "members"),
+        ("width=-2", "width"),
+        ("epochs=0", "epochs"),
+        ("colour=3", "colour"),
+    ] {
+        let e = refused(
+            d,
+            &[
+                "fit",
+                "--surrogate",
+                "ensemble",
+                "--train",
+                "train.npz",
+                "--out",
+                "bad",
+                "--config",
+                pair,
+            ],
+        );
+        assert!(e.contains(key), "{pair}: {e}");
+        assert!(!d.join("bad").exists());
+    }
+}

@@ -80,7 +80,7 @@ impl EnsembleConfig {
         if !self.min_log_var.is_finite() {
             return Err(PluginError::config("min_log_var", "must be finite"));
         }
-        if !(self.eps > 0.0) {
+        if self.eps.is_nan() || self.eps <= 0.0 {
             return Err(PluginError::config("eps", "must be positive"));
         }
         Ok(())

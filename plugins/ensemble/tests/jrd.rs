@@ -92,8 +92,8 @@ fn closed_form_agrees_with_monte_carlo() {
 
 #[test]
 fn zero_when_members_agree_and_finite_when_far_apart() {
-    let mean = vec![0.3f32, -1.0, 2.0].repeat(4);
-    let log_var = vec![-0.5f32, 0.2, -3.0].repeat(4);
+    let mean = [0.3f32, -1.0, 2.0].repeat(4);
+    let log_var = [-0.5f32, 0.2, -3.0].repeat(4);
     assert!(jrd(&mean, &log_var, 4, 3).abs() < 1e-12);
     // Members 1e3 apart in 64 dimensions: every cross overlap underflows in f32.
     let (m, d) = (3, 64);
