@@ -890,22 +890,15 @@ fn eval_reads_one_labelled_file() {
     assert!(eval["auroc"].as_f64().unwrap() > 0.9);
 }
 
-#[test]
-fn the_ensemble_surrogate_end_to_end_and_its_bad_config() {
+/// fit, calibrate, score twice (the reloaded detector scores identically),
+/// eval, and bad configs that must name their key.
+fn trained_surrogate_end_to_end(surrogate: &str, config: &[&str], bad: &[(&str, &str)]) {
     let dir = data_dir();
     let d = dir.path();
-    let cfg = [
-        "--config",
-        "members=4",
-        "--config",
-        "width=16",
-        "--config",
-        "epochs=8",
-    ];
     let mut fit = vec![
         "fit",
         "--surrogate",
-        "ensemble",
+        surrogate,
         "--train",
         "train.npz",
         "--out",
@@ -913,7 +906,9 @@ fn the_ensemble_surrogate_end_to_end_and_its_bad_config() {
         "--seed",
         "3",
     ];
-    fit.extend(cfg);
+    for c in config {
+        fit.extend(["--config", c]);
+    }
     ok(d, &fit);
     ok(
         d,
@@ -970,19 +965,14 @@ fn the_ensemble_surrogate_end_to_end_and_its_bad_config() {
         ],
     ))
     .unwrap();
-    assert!(eval["auroc"].as_f64().unwrap() > 0.8, "{eval}");
-    for (pair, key) in [
-        ("members=1", "members"),
-        ("width=-2", "width"),
-        ("epochs=0", "epochs"),
-        ("colour=3", "colour"),
-    ] {
+    assert!(eval["auroc"].as_f64().unwrap() > 0.8, "{surrogate}: {eval}");
+    for (pair, key) in bad {
         let e = refused(
             d,
             &[
                 "fit",
                 "--surrogate",
-                "ensemble",
+                surrogate,
                 "--train",
                 "train.npz",
                 "--out",
@@ -994,4 +984,32 @@ fn the_ensemble_surrogate_end_to_end_and_its_bad_config() {
         assert!(e.contains(key), "{pair}: {e}");
         assert!(!d.join("bad").exists());
     }
+}
+
+#[test]
+fn the_ensemble_surrogate_end_to_end_and_its_bad_config() {
+    trained_surrogate_end_to_end(
+        "ensemble",
+        &["members=4", "width=16", "epochs=8"],
+        &[
+            ("members=1", "members"),
+            ("width=-2", "width"),
+            ("epochs=0", "epochs"),
+            ("colour=3", "colour"),
+        ],
+    );
+}
+
+#[test]
+fn the_flow_matching_surrogate_end_to_end_and_its_bad_config() {
+    trained_surrogate_end_to_end(
+        "fm",
+        &["width=32", "epochs=10"],
+        &[
+            ("steps=0", "steps"),
+            ("width=-1", "width"),
+            ("mode=exact", "mode"),
+            ("colour=3", "colour"),
+        ],
+    );
 }

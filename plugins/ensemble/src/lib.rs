@@ -9,7 +9,6 @@
 
 pub mod config;
 pub mod jrd;
-pub mod mlp;
 mod state;
 pub mod train;
 
@@ -17,7 +16,7 @@ use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate,
 use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
 
 pub use config::EnsembleConfig;
-use mlp::{floored, Mlp};
+use oodtool_mlp::{floored, moments, Mlp};
 
 pub struct Ensemble {
     config: EnsembleConfig,
@@ -44,18 +43,6 @@ pub(crate) struct Fitted {
     pub y_std: Vec<f32>,
     pub members: Vec<Mlp>,
     pub scratch: Scratch,
-}
-
-fn moments(v: &[f32], w: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (v.len() / w) as f64;
-    (0..w)
-        .map(|j| {
-            let col = v.iter().skip(j).step_by(w).map(|x| f64::from(*x));
-            let m = col.clone().sum::<f64>() / n;
-            let var = col.map(|x| (x - m).powi(2)).sum::<f64>() / n;
-            (m as f32, (var.sqrt() as f32).max(1e-6))
-        })
-        .unzip()
 }
 
 fn features(t: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {

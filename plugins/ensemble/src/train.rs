@@ -1,13 +1,13 @@
 //! Training one member by Gaussian negative log-likelihood with candle's
 //! autodiff and AdamW, with early stopping on the held-out part.
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom};
 
-use crate::mlp::{floored, Layer, Mlp};
 use crate::EnsembleConfig;
+use oodtool_mlp::{floored, Mlp, Params};
 
 /// Standardized training data: inputs (z, u) and targets z_pred, row-major.
 pub struct Data {
@@ -47,64 +47,6 @@ pub fn nll(mlp: &Mlp, data: &Data, idx: &[usize], floor: f32) -> f64 {
     total / (idx.len() * dz) as f64
 }
 
-struct Params {
-    vars: Vec<(Var, Var)>,
-}
-
-impl Params {
-    fn new(mlp: &Mlp, dev: &Device) -> Result<Params, PluginError> {
-        let vars = mlp
-            .layers
-            .iter()
-            .map(|l| {
-                Ok((
-                    Var::from_slice(&l.w, (l.n_in, l.n_out), dev)?,
-                    Var::from_slice(&l.b, l.n_out, dev)?,
-                ))
-            })
-            .collect::<candle_core::Result<Vec<_>>>()
-            .map_err(err)?;
-        Ok(Params { vars })
-    }
-
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let last = self.vars.len() - 1;
-        let mut h = x.clone();
-        for (i, (w, b)) in self.vars.iter().enumerate() {
-            h = h.matmul(w.as_tensor())?.broadcast_add(b.as_tensor())?;
-            if i < last {
-                h = h.silu()?;
-            }
-        }
-        Ok(h)
-    }
-
-    fn to_mlp(&self) -> Result<Mlp, PluginError> {
-        let layers = self
-            .vars
-            .iter()
-            .map(|(w, b)| {
-                let (n_in, n_out) = w.as_tensor().dims2()?;
-                Ok(Layer {
-                    n_in,
-                    n_out,
-                    w: w.as_tensor().flatten_all()?.to_vec1()?,
-                    b: b.as_tensor().to_vec1()?,
-                })
-            })
-            .collect::<candle_core::Result<Vec<_>>>()
-            .map_err(err)?;
-        Ok(Mlp { layers })
-    }
-
-    fn all(&self) -> Vec<Var> {
-        self.vars
-            .iter()
-            .flat_map(|(w, b)| [w.clone(), b.clone()])
-            .collect()
-    }
-}
-
 /// floor + softplus(raw - floor), stable for large |raw - floor|.
 fn soft_floor(raw: &Tensor, floor: f64) -> candle_core::Result<Tensor> {
     let x = raw.affine(1.0, -floor)?;
@@ -125,7 +67,7 @@ pub fn train(
     epoch_done: &mut dyn FnMut(usize) -> Result<(), PluginError>,
 ) -> Result<Mlp, PluginError> {
     let dev = Device::Cpu;
-    let params = Params::new(&mlp, &dev)?;
+    let params = Params::new(&mlp, &dev).map_err(err)?;
     let mut opt = AdamW::new(
         params.all(),
         ParamsAdamW {
@@ -162,7 +104,7 @@ pub fn train(
             .map_err(err)?;
             opt.backward_step(&loss).map_err(err)?;
         }
-        let current = params.to_mlp()?;
+        let current = params.to_mlp().map_err(err)?;
         if held_out.is_empty() {
             best = (f64::NAN, current);
         } else {

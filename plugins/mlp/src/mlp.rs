@@ -1,5 +1,5 @@
-//! A member's network as plain weights, with an allocation-free forward pass
-//! for scoring; training goes through candle (see `train`).
+//! The network as plain weights, with an allocation-free forward pass for
+//! scoring; training goes through candle (see `params`).
 
 use rand::{rngs::StdRng, Rng};
 
@@ -77,6 +77,50 @@ impl Mlp {
             std::mem::swap(&mut src, &mut dst);
         }
         src
+    }
+}
+
+impl Mlp {
+    /// Forward pass of one row with a forward-mode tangent: returns the
+    /// output and J t, the Jacobian of the output times `t` (the input
+    /// tangent). `bufs` are four scratch buffers reused between calls.
+    pub fn forward_tangent<'s>(
+        &self,
+        x: &[f32],
+        t: &[f32],
+        bufs: &'s mut [Vec<f32>; 4],
+    ) -> (&'s [f32], &'s [f32]) {
+        let [xa, ta, xb, tb] = bufs;
+        xa.clear();
+        xa.extend_from_slice(x);
+        ta.clear();
+        ta.extend_from_slice(t);
+        let last = self.layers.len() - 1;
+        let (mut xs, mut ts, mut xd, mut td) = (xa, ta, xb, tb);
+        for (li, l) in self.layers.iter().enumerate() {
+            xd.clear();
+            xd.extend_from_slice(&l.b);
+            td.clear();
+            td.resize(l.n_out, 0.0);
+            for k in 0..l.n_in {
+                let wk = &l.w[k * l.n_out..(k + 1) * l.n_out];
+                let (xk, tk) = (xs[k], ts[k]);
+                for ((o, d), &w) in xd.iter_mut().zip(td.iter_mut()).zip(wk) {
+                    *o += xk * w;
+                    *d += tk * w;
+                }
+            }
+            if li < last {
+                for (o, d) in xd.iter_mut().zip(td.iter_mut()) {
+                    let sig = 1.0 / (1.0 + (-*o).exp());
+                    *d *= sig * (1.0 + *o * (1.0 - sig));
+                    *o *= sig;
+                }
+            }
+            std::mem::swap(&mut xs, &mut xd);
+            std::mem::swap(&mut ts, &mut td);
+        }
+        (xs, ts)
     }
 }
 

@@ -1,0 +1,294 @@
+//! The flow-matching surrogate: a conditional vector field v(y, s | z, u),
+//! an MLP trained on y_s = (1 - s) z_pred + s eps with target eps - z_pred
+//! (s ~ U[0, 1], eps ~ N(0, I)), so that integrating it from s = 0 carries
+//! z_pred to the Gaussian base. The score integrates L Euler steps from
+//! y_0 = z_pred and returns 0.5 ||y_L||^2 (`proxy`), or the negative
+//! log-density, -log N(y_L) - integral of div v along the path, with the
+//! divergence by Hutchinson probes (`log_density`). The proxy leaves out that
+//! log-determinant term, so it ranks like the density only roughly.
+//!
+//! Everything is in standardized units (z_pred, z and u each standardized
+//! on the training set). Training uses candle; scoring a plain forward pass.
+
+pub mod config;
+mod train;
+
+use oodtool_mlp::bytes::{Reader, Writer};
+use oodtool_mlp::{moments, Mlp};
+use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+pub use config::{FmConfig, Mode};
+
+pub struct FlowMatching {
+    config: FmConfig,
+    fitted: Option<Fitted>,
+}
+
+struct Fitted {
+    dz: usize,
+    du: usize,
+    /// Standardization of (z, u) and of z_pred.
+    c_mean: Vec<f32>,
+    c_std: Vec<f32>,
+    y_mean: Vec<f32>,
+    y_std: Vec<f32>,
+    field: Mlp,
+    bufs: [Vec<f32>; 4],
+    input: Vec<f32>,
+}
+
+const MAGIC: &[u8; 8] = b"OODFM001";
+
+/// Probe vectors for one query, seeded by its own values so that its score
+/// does not depend on the batch it comes in.
+fn probes_for(row: &[f32], dz: usize, count: usize) -> Vec<f32> {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for v in row {
+        h = (h ^ u64::from(v.to_bits())).wrapping_mul(0x0100_0000_01b3);
+    }
+    let mut rng = StdRng::seed_from_u64(h);
+    (0..count * dz)
+        .map(|_| rng.sample(StandardNormal))
+        .collect()
+}
+
+impl Fitted {
+    /// Standardized conditioning (z, u) of query i.
+    fn condition(&self, q: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
+        out.clear();
+        out.extend(
+            q.z_row(i)
+                .iter()
+                .chain(q.u_row(i))
+                .enumerate()
+                .map(|(j, v)| (v - self.c_mean[j]) / self.c_std[j]),
+        );
+    }
+
+    fn score_one(&mut self, q: &Transitions<'_>, i: usize, cfg: &FmConfig) -> f32 {
+        let (dz, steps) = (self.dz, cfg.steps);
+        let mut cond = Vec::new();
+        self.condition(q, i, &mut cond);
+        let mut y: Vec<f32> = q
+            .z_pred_row(i)
+            .iter()
+            .enumerate()
+            .map(|(j, v)| (v - self.y_mean[j]) / self.y_std[j])
+            .collect();
+        let exact = cfg.probes >= dz;
+        let n_probes = if exact { dz } else { cfg.probes };
+        let probes = if exact || cfg.mode == Mode::Proxy {
+            Vec::new()
+        } else {
+            probes_for(q.z_pred_row(i), dz, n_probes)
+        };
+        let h = 1.0 / steps as f32;
+        let mut divergence = 0.0f64;
+        let mut tangent = vec![0.0f32; dz + 1 + cond.len()];
+        for l in 0..steps {
+            let s = l as f32 * h;
+            self.input.clear();
+            self.input.extend_from_slice(&y);
+            self.input.push(s);
+            self.input.extend_from_slice(&cond);
+            let v: Vec<f32> = if cfg.mode == Mode::Proxy {
+                let (mut a, mut b) = (
+                    std::mem::take(&mut self.bufs[0]),
+                    std::mem::take(&mut self.bufs[1]),
+                );
+                let out = self.field.forward(&self.input, 1, &mut a, &mut b).to_vec();
+                self.bufs[0] = a;
+                self.bufs[1] = b;
+                out
+            } else {
+                let mut v = Vec::new();
+                let mut tr = 0.0f64;
+                for p in 0..n_probes {
+                    tangent.fill(0.0);
+                    if exact {
+                        tangent[p] = 1.0;
+                    } else {
+                        tangent[..dz].copy_from_slice(&probes[p * dz..(p + 1) * dz]);
+                    }
+                    let (out, jt) =
+                        self.field
+                            .forward_tangent(&self.input, &tangent, &mut self.bufs);
+                    tr += (0..dz)
+                        .map(|k| f64::from(tangent[k]) * f64::from(jt[k]))
+                        .sum::<f64>();
+                    if p == 0 {
+                        v = out.to_vec();
+                    }
+                }
+                divergence += f64::from(h) * if exact { tr } else { tr / n_probes as f64 };
+                v
+            };
+            for (yk, vk) in y.iter_mut().zip(&v) {
+                *yk += h * vk;
+            }
+        }
+        let sq: f64 = y.iter().map(|v| f64::from(*v) * f64::from(*v)).sum();
+        match cfg.mode {
+            Mode::Proxy => (0.5 * sq) as f32,
+            Mode::LogDensity => {
+                let log_base = -0.5 * sq - 0.5 * dz as f64 * (2.0 * std::f64::consts::PI).ln();
+                (-(log_base + divergence)) as f32
+            }
+        }
+    }
+}
+
+impl Surrogate for FlowMatching {
+    type Config = FmConfig;
+
+    fn info() -> PluginInfo {
+        PluginInfo {
+            name: "fm".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            summary: "flow matching: integrate a conditional vector field from z_pred to the Gaussian base".into(),
+            config_keys: FmConfig::keys(),
+        }
+    }
+
+    fn new(config: FmConfig) -> Result<Self, PluginError> {
+        config.validate()?;
+        Ok(FlowMatching {
+            config,
+            fitted: None,
+        })
+    }
+
+    fn config(&self) -> &FmConfig {
+        &self.config
+    }
+
+    fn fit(&mut self, t: &Transitions<'_>, ctx: &mut FitContext<'_>) -> Result<(), PluginError> {
+        let (n, dz, du) = (t.len(), t.dz(), t.du());
+        if n < 4 {
+            return Err(PluginError::data(format!(
+                "{n} training transitions are too few"
+            )));
+        }
+        let mut c = Vec::with_capacity(n * (dz + du));
+        for i in 0..n {
+            c.extend_from_slice(t.z_row(i));
+            c.extend_from_slice(t.u_row(i));
+        }
+        let (c_mean, c_std) = moments(&c, dz + du);
+        let (y_mean, y_std) = moments(t.z_pred(), dz);
+        for (i, v) in c.iter_mut().enumerate() {
+            *v = (*v - c_mean[i % (dz + du)]) / c_std[i % (dz + du)];
+        }
+        let y: Vec<f32> = t
+            .z_pred()
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (v - y_mean[i % dz]) / y_std[i % dz])
+            .collect();
+        let mut rng = StdRng::seed_from_u64(ctx.seed());
+        let mut sizes = vec![2 * dz + 1 + du];
+        sizes.extend(std::iter::repeat_n(self.config.width, self.config.depth));
+        sizes.push(dz);
+        let init = Mlp::init(&sizes, &mut rng);
+        let epochs = self.config.epochs as u64;
+        let mut done = |e: usize| {
+            ctx.progress(e as u64 + 1, epochs, "training the vector field");
+            ctx.check_cancelled()
+        };
+        let field = train::train(
+            init,
+            &train::Data {
+                c,
+                y,
+                dz,
+                dc: dz + du,
+            },
+            &self.config,
+            &mut rng,
+            &mut done,
+        )?;
+        self.fitted = Some(Fitted {
+            dz,
+            du,
+            c_mean,
+            c_std,
+            y_mean,
+            y_std,
+            field,
+            bufs: Default::default(),
+            input: Vec::new(),
+        });
+        Ok(())
+    }
+
+    fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError> {
+        let cfg = self.config.clone();
+        let f = self
+            .fitted
+            .as_mut()
+            .ok_or_else(|| PluginError::score("the flow has not been fitted"))?;
+        if queries.dz() != f.dz || queries.du() != f.du {
+            return Err(PluginError::data(format!(
+                "queries have Dz = {}, Du = {}; the flow was fitted on Dz = {}, Du = {}",
+                queries.dz(),
+                queries.du(),
+                f.dz,
+                f.du
+            )));
+        }
+        for (i, slot) in out.iter_mut().enumerate() {
+            *slot = f.score_one(queries, i, &cfg);
+        }
+        Ok(())
+    }
+
+    fn save(&self) -> Result<Vec<u8>, PluginError> {
+        let f = self
+            .fitted
+            .as_ref()
+            .ok_or_else(|| PluginError::state("nothing to save: not fitted"))?;
+        let mut w = Writer(MAGIC.to_vec());
+        w.u64(f.dz);
+        w.u64(f.du);
+        for v in [&f.c_mean, &f.c_std, &f.y_mean, &f.y_std] {
+            w.vec(v);
+        }
+        w.mlp(&f.field);
+        Ok(w.0)
+    }
+
+    fn load(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
+        let body = bytes
+            .strip_prefix(MAGIC.as_slice())
+            .ok_or_else(|| PluginError::state("not a flow-matching state (bad magic)"))?;
+        let bad = |e: &str| PluginError::state(format!("flow-matching state: {e}"));
+        let mut r = Reader(body);
+        let (dz, du) = (r.u64().map_err(bad)?, r.u64().map_err(bad)?);
+        let (c_mean, c_std, y_mean, y_std) = (
+            r.vec().map_err(bad)?,
+            r.vec().map_err(bad)?,
+            r.vec().map_err(bad)?,
+            r.vec().map_err(bad)?,
+        );
+        let field = r.mlp().map_err(bad)?;
+        if !r.finished() || c_mean.len() != dz + du || y_mean.len() != dz {
+            return Err(bad("trailing or inconsistent data"));
+        }
+        self.fitted = Some(Fitted {
+            dz,
+            du,
+            c_mean,
+            c_std,
+            y_mean,
+            y_std,
+            field,
+            bufs: Default::default(),
+            input: Vec::new(),
+        });
+        Ok(())
+    }
+}
+
+export_plugin!(FlowMatching);

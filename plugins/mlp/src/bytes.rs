@@ -1,0 +1,74 @@
+//! Little-endian (de)serialization of sizes, float vectors and networks, for
+//! the plugins' saved states.
+
+use crate::{Layer, Mlp};
+
+#[derive(Default)]
+pub struct Writer(pub Vec<u8>);
+
+impl Writer {
+    pub fn u64(&mut self, v: usize) {
+        self.0.extend_from_slice(&(v as u64).to_le_bytes());
+    }
+
+    pub fn vec(&mut self, v: &[f32]) {
+        self.u64(v.len());
+        for x in v {
+            self.0.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+
+    pub fn mlp(&mut self, m: &Mlp) {
+        self.u64(m.layers.len());
+        for l in &m.layers {
+            self.u64(l.n_in);
+            self.u64(l.n_out);
+            self.vec(&l.w);
+            self.vec(&l.b);
+        }
+    }
+}
+
+/// Reads what a [`Writer`] wrote; every error is "truncated or inconsistent".
+pub struct Reader<'a>(pub &'a [u8]);
+
+pub type ReadError = &'static str;
+
+impl Reader<'_> {
+    pub fn u64(&mut self) -> Result<usize, ReadError> {
+        let (head, rest) = self.0.split_at_checked(8).ok_or("truncated")?;
+        self.0 = rest;
+        Ok(u64::from_le_bytes(head.try_into().expect("8 bytes")) as usize)
+    }
+
+    pub fn vec(&mut self) -> Result<Vec<f32>, ReadError> {
+        let n = self.u64()?;
+        let (head, rest) = self
+            .0
+            .split_at_checked(n.checked_mul(4).ok_or("truncated")?)
+            .ok_or("truncated")?;
+        self.0 = rest;
+        Ok(head
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect())
+    }
+
+    pub fn mlp(&mut self) -> Result<Mlp, ReadError> {
+        let n_layers = self.u64()?;
+        let mut layers = Vec::with_capacity(n_layers.min(64));
+        for _ in 0..n_layers {
+            let (n_in, n_out) = (self.u64()?, self.u64()?);
+            let (w, b) = (self.vec()?, self.vec()?);
+            if w.len() != n_in * n_out || b.len() != n_out {
+                return Err("a layer of inconsistent size");
+            }
+            layers.push(Layer { n_in, n_out, w, b });
+        }
+        Ok(Mlp { layers })
+    }
+
+    pub fn finished(&self) -> bool {
+        self.0.is_empty()
+    }
+}
