@@ -16,7 +16,7 @@ use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate,
 use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
 
 pub use config::EnsembleConfig;
-use oodtool_mlp::{floored, moments, Mlp};
+use oodtool_mlp::{floored, moments, standardize, Mlp};
 
 pub struct Ensemble {
     config: EnsembleConfig,
@@ -94,15 +94,9 @@ impl Surrogate for Ensemble {
         }
         let (x_mean, x_std) = moments(&x, din);
         let (y_mean, y_std) = moments(train.z_pred(), dz);
-        for (i, v) in x.iter_mut().enumerate() {
-            *v = (*v - x_mean[i % din]) / x_std[i % din];
-        }
-        let y: Vec<f32> = train
-            .z_pred()
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (v - y_mean[i % dz]) / y_std[i % dz])
-            .collect();
+        standardize(&mut x, &x_mean, &x_std);
+        let mut y = train.z_pred().to_vec();
+        standardize(&mut y, &y_mean, &y_std);
         let data = train::Data { x, y, din, dz };
 
         let mut rng = StdRng::seed_from_u64(ctx.seed());
@@ -177,15 +171,13 @@ impl Surrogate for Ensemble {
                 f.din - f.dz
             )));
         }
-        let (n, dz, din, m) = (queries.len(), f.dz, f.din, f.members.len());
+        let (n, dz, m) = (queries.len(), f.dz, f.members.len());
         let s = &mut f.scratch;
         s.x.clear();
         for i in 0..n {
             features(queries, i, &mut s.x);
         }
-        for (i, v) in s.x.iter_mut().enumerate() {
-            *v = (*v - f.x_mean[i % din]) / f.x_std[i % din];
-        }
+        standardize(&mut s.x, &f.x_mean, &f.x_std);
         s.outs.resize_with(m, Vec::new);
         for (member, o) in f.members.iter().zip(s.outs.iter_mut()) {
             let y = member.forward(&s.x, n, &mut s.a, &mut s.b);

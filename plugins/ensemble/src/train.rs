@@ -7,7 +7,7 @@ use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom};
 
 use crate::EnsembleConfig;
-use oodtool_mlp::{floored, Mlp, Params};
+use oodtool_mlp::{floored, EarlyStopping, Mlp, Params};
 
 /// Standardized training data: inputs (z, u) and targets z_pred, row-major.
 pub struct Data {
@@ -80,8 +80,8 @@ pub fn train(
     let dz = data.dz;
     let floor = f64::from(cfg.min_log_var);
     let mut order = train.to_vec();
-    let mut best = (f64::INFINITY, mlp);
-    let mut stale = 0;
+    let mut best = mlp;
+    let mut stopping = EarlyStopping::new(cfg.patience);
     for epoch in 0..cfg.epochs {
         order.shuffle(rng);
         for chunk in order.chunks(cfg.batch) {
@@ -106,25 +106,17 @@ pub fn train(
         }
         let current = params.to_mlp().map_err(err)?;
         if held_out.is_empty() {
-            best = (f64::NAN, current);
-        } else {
-            let score = nll(&current, data, held_out, cfg.min_log_var);
-            if !score.is_finite() {
-                return Err(PluginError::fit(format!(
-                    "held-out NLL is {score} at epoch {epoch}: lower learning_rate"
-                )));
-            }
-            if score < best.0 {
-                best = (score, current);
-                stale = 0;
-            } else {
-                stale += 1;
-            }
+            best = current;
+        } else if stopping
+            .observe(nll(&current, data, held_out, cfg.min_log_var), epoch)
+            .map_err(PluginError::fit)?
+        {
+            best = current;
         }
         epoch_done(epoch)?;
-        if stale >= cfg.patience {
+        if stopping.should_stop() {
             break;
         }
     }
-    Ok(best.1)
+    Ok(best)
 }

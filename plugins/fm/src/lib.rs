@@ -14,7 +14,7 @@ pub mod config;
 mod train;
 
 use oodtool_mlp::bytes::{Reader, Writer};
-use oodtool_mlp::{moments, Mlp};
+use oodtool_mlp::{moments, standardize, Mlp};
 use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -178,15 +178,9 @@ impl Surrogate for FlowMatching {
         }
         let (c_mean, c_std) = moments(&c, dz + du);
         let (y_mean, y_std) = moments(t.z_pred(), dz);
-        for (i, v) in c.iter_mut().enumerate() {
-            *v = (*v - c_mean[i % (dz + du)]) / c_std[i % (dz + du)];
-        }
-        let y: Vec<f32> = t
-            .z_pred()
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (v - y_mean[i % dz]) / y_std[i % dz])
-            .collect();
+        standardize(&mut c, &c_mean, &c_std);
+        let mut y = t.z_pred().to_vec();
+        standardize(&mut y, &y_mean, &y_std);
         let mut rng = StdRng::seed_from_u64(ctx.seed());
         let mut sizes = vec![2 * dz + 1 + du];
         sizes.extend(std::iter::repeat_n(self.config.width, self.config.depth));

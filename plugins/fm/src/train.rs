@@ -2,7 +2,7 @@
 
 use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
-use oodtool_mlp::{Mlp, Params};
+use oodtool_mlp::{EarlyStopping, Mlp, Params};
 use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom, Rng};
 use rand_distr::StandardNormal;
@@ -80,8 +80,8 @@ pub fn train(
     )
     .map_err(err)?;
     let mut order = rest.to_vec();
-    let mut best = (f64::INFINITY, init);
-    let mut stale = 0;
+    let mut best = init;
+    let mut stopping = EarlyStopping::new(cfg.patience);
     for epoch in 0..cfg.epochs {
         order.shuffle(rng);
         for chunk in order.chunks(cfg.batch) {
@@ -90,7 +90,7 @@ pub fn train(
             opt.backward_step(&l).map_err(err)?;
         }
         if held.is_empty() {
-            best = (f64::NAN, params.to_mlp().map_err(err)?);
+            best = params.to_mlp().map_err(err)?;
         } else {
             let l = loss(
                 &params,
@@ -103,23 +103,17 @@ pub fn train(
             )
             .and_then(|l| l.to_scalar::<f32>())
             .map_err(err)?;
-            let l = f64::from(l);
-            if !l.is_finite() {
-                return Err(PluginError::fit(format!(
-                    "held-out loss is {l} at epoch {epoch}: lower learning_rate"
-                )));
-            }
-            if l < best.0 {
-                best = (l, params.to_mlp().map_err(err)?);
-                stale = 0;
-            } else {
-                stale += 1;
+            if stopping
+                .observe(f64::from(l), epoch)
+                .map_err(PluginError::fit)?
+            {
+                best = params.to_mlp().map_err(err)?;
             }
         }
         epoch_done(epoch)?;
-        if stale >= cfg.patience {
+        if stopping.should_stop() {
             break;
         }
     }
-    Ok(best.1)
+    Ok(best)
 }

@@ -22,3 +22,52 @@ pub fn moments(v: &[f32], w: usize) -> (Vec<f32>, Vec<f32>) {
         })
         .unzip()
 }
+
+/// (v - mean) / std, column by column, in place; `mean` and `std` give the
+/// row width.
+pub fn standardize(v: &mut [f32], mean: &[f32], std: &[f32]) {
+    let w = mean.len();
+    for (i, x) in v.iter_mut().enumerate() {
+        *x = (*x - mean[i % w]) / std[i % w];
+    }
+}
+
+/// Early stopping on a held-out loss.
+#[derive(Debug, Clone)]
+pub struct EarlyStopping {
+    best: f64,
+    stale: usize,
+    patience: usize,
+}
+
+impl EarlyStopping {
+    pub fn new(patience: usize) -> Self {
+        EarlyStopping {
+            best: f64::INFINITY,
+            stale: 0,
+            patience,
+        }
+    }
+
+    /// Records an epoch's held-out loss: `Ok(true)` when it is the best so
+    /// far (keep these weights), `Err` with a message when it is not finite.
+    pub fn observe(&mut self, loss: f64, epoch: usize) -> Result<bool, String> {
+        if !loss.is_finite() {
+            return Err(format!(
+                "held-out loss is {loss} at epoch {epoch}: lower learning_rate"
+            ));
+        }
+        if loss < self.best {
+            self.best = loss;
+            self.stale = 0;
+            Ok(true)
+        } else {
+            self.stale += 1;
+            Ok(false)
+        }
+    }
+
+    pub fn should_stop(&self) -> bool {
+        self.stale >= self.patience
+    }
+}
