@@ -105,12 +105,12 @@ pub fn train(
             opt.backward_step(&loss).map_err(err)?;
         }
         let current = params.to_mlp().map_err(err)?;
-        if held_out.is_empty() {
-            best = current;
-        } else if stopping
-            .observe(nll(&current, data, held_out, cfg.min_log_var), epoch)
-            .map_err(PluginError::fit)?
-        {
+        // Without a held-out part the last epoch's weights are kept.
+        let keep = held_out.is_empty()
+            || stopping
+                .observe(nll(&current, data, held_out, cfg.min_log_var), epoch)
+                .map_err(PluginError::fit)?;
+        if keep {
             best = current;
         }
         epoch_done(epoch)?;
