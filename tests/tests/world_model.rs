@@ -722,3 +722,20 @@ fn sampled_successors_follow_the_categorical_prior() {
     assert!(err.contains("no prior"), "{err}");
     assert!(!dir.path().join("x.npz").exists());
 }
+
+#[test]
+fn inspect_describes_a_bundle_and_fails_on_a_lying_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = oodtool(dir.path(), &["inspect", fixture("rssm").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(
+        text.contains("Dz = 32 from deter [16] + stoch [4, 4]")
+            && text.contains("match the manifest"),
+        "{text}"
+    );
+    assert!(text.contains(&open("rssm").sha256));
+    let o = oodtool(dir.path(), &["inspect", fixture("lying").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("mismatch"), "{}", stderr(&o));
+}

@@ -86,17 +86,16 @@ fn bundle(args: InspectArgs) -> anyhow::Result<()> {
     let m = Manifest::read(&args.path)?;
     let sha = bundle_hash(&args.path, &m)?;
     // Loading checks every graph against the manifest.
-    let check = Bundle::open(&args.path, BundleOptions::default())
-        .map(|_| ())
-        .map_err(|e| e.to_string());
+    let check = Bundle::open(&args.path, BundleOptions::default()).map(|_| ());
     if args.json {
-        return super::print_json(&json!({
+        super::print_json(&json!({
             "manifest": m,
             "dz": m.dz(),
             "sha256": sha,
             "graphs_match_manifest": check.is_ok(),
-            "problem": check.err(),
-        }));
+            "problem": check.as_ref().err().map(|e| e.to_string()),
+        }))?;
+        return Ok(check?);
     }
     println!("bundle     {} ({})", args.path.display(), m.name);
     println!("format     {} v{}", m.format, m.schema_version);
@@ -120,9 +119,9 @@ fn bundle(args: InspectArgs) -> anyhow::Result<()> {
         Some(j) => println!("jvp        {}", j.file),
         None => println!("jvp        none (the sensitivity check uses finite differences)"),
     }
-    match check {
+    match &check {
         Ok(()) => println!("graphs     match the manifest"),
-        Err(e) => println!("graphs     DO NOT match the manifest: {e}"),
+        Err(_) => println!("graphs     DO NOT match the manifest (see the error below)"),
     }
-    Ok(())
+    Ok(check?)
 }
