@@ -67,19 +67,54 @@ impl Fitted {
         );
     }
 
-    fn score_one(&mut self, q: &Transitions<'_>, i: usize, cfg: &FmConfig) -> f32 {
+    /// The proxy score for the whole batch: every Euler step runs the
+    /// network once over all queries.
+    fn score_proxy(&mut self, q: &Transitions<'_>, out: &mut [f32], steps: usize) {
+        let (n, dz) = (q.len(), self.dz);
+        let dc = dz + self.du;
+        let width = dz + 1 + dc;
+        let mut y = q.z_pred().to_vec();
+        standardize(&mut y, &self.y_mean, &self.y_std);
+        let mut cond = Vec::with_capacity(n * dc);
+        let mut row = Vec::with_capacity(dc);
+        for i in 0..n {
+            self.condition(q, i, &mut row);
+            cond.extend_from_slice(&row);
+        }
+        let h = 1.0 / steps as f32;
+        let [a, b, _, _] = &mut self.bufs;
+        for l in 0..steps {
+            self.input.clear();
+            self.input.reserve(n * width);
+            for i in 0..n {
+                self.input.extend_from_slice(&y[i * dz..(i + 1) * dz]);
+                self.input.push(l as f32 * h);
+                self.input.extend_from_slice(&cond[i * dc..(i + 1) * dc]);
+            }
+            let v = self.field.forward(&self.input, n, a, b);
+            for (yk, vk) in y.iter_mut().zip(v) {
+                *yk += h * vk;
+            }
+        }
+        for (slot, yi) in out.iter_mut().zip(y.chunks_exact(dz)) {
+            *slot = (0.5
+                * yi.iter()
+                    .map(|v| f64::from(*v) * f64::from(*v))
+                    .sum::<f64>()) as f32;
+        }
+    }
+
+    /// The negative log-density of query i: Euler steps with the divergence
+    /// of the field accumulated along the path.
+    fn log_density_nll(&mut self, q: &Transitions<'_>, i: usize, cfg: &FmConfig) -> f32 {
         let (dz, steps) = (self.dz, cfg.steps);
         let mut cond = Vec::new();
         self.condition(q, i, &mut cond);
-        let mut y: Vec<f32> = q
-            .z_pred_row(i)
-            .iter()
-            .enumerate()
-            .map(|(j, v)| (v - self.y_mean[j]) / self.y_std[j])
-            .collect();
+        let mut y = q.z_pred_row(i).to_vec();
+        standardize(&mut y, &self.y_mean, &self.y_std);
         let exact = cfg.probes >= dz;
         let n_probes = if exact { dz } else { cfg.probes };
-        let probes = if exact || cfg.mode == Mode::Proxy {
+        let probes = if exact {
             Vec::new()
         } else {
             probes_for(q.z_pred_row(i), dz, n_probes)
@@ -87,56 +122,43 @@ impl Fitted {
         let h = 1.0 / steps as f32;
         let mut divergence = 0.0f64;
         let mut tangent = vec![0.0f32; dz + 1 + cond.len()];
+        let mut v = vec![0.0f32; dz];
         for l in 0..steps {
-            let s = l as f32 * h;
             self.input.clear();
             self.input.extend_from_slice(&y);
-            self.input.push(s);
+            self.input.push(l as f32 * h);
             self.input.extend_from_slice(&cond);
-            let v: Vec<f32> = if cfg.mode == Mode::Proxy {
-                let (mut a, mut b) = (
-                    std::mem::take(&mut self.bufs[0]),
-                    std::mem::take(&mut self.bufs[1]),
-                );
-                let out = self.field.forward(&self.input, 1, &mut a, &mut b).to_vec();
-                self.bufs[0] = a;
-                self.bufs[1] = b;
-                out
-            } else {
-                let mut v = Vec::new();
-                let mut tr = 0.0f64;
-                for p in 0..n_probes {
-                    tangent.fill(0.0);
-                    if exact {
-                        tangent[p] = 1.0;
-                    } else {
-                        tangent[..dz].copy_from_slice(&probes[p * dz..(p + 1) * dz]);
-                    }
-                    let (out, jt) =
-                        self.field
-                            .forward_tangent(&self.input, &tangent, &mut self.bufs);
-                    tr += (0..dz)
-                        .map(|k| f64::from(tangent[k]) * f64::from(jt[k]))
-                        .sum::<f64>();
-                    if p == 0 {
-                        v = out.to_vec();
-                    }
+            let mut trace = 0.0f64;
+            for p in 0..n_probes {
+                tangent.fill(0.0);
+                if exact {
+                    tangent[p] = 1.0;
+                } else {
+                    tangent[..dz].copy_from_slice(&probes[p * dz..(p + 1) * dz]);
                 }
-                divergence += f64::from(h) * if exact { tr } else { tr / n_probes as f64 };
-                v
-            };
+                let (out, jt) = self
+                    .field
+                    .forward_tangent(&self.input, &tangent, &mut self.bufs);
+                trace += (0..dz)
+                    .map(|k| f64::from(tangent[k]) * f64::from(jt[k]))
+                    .sum::<f64>();
+                if p == 0 {
+                    v.copy_from_slice(out);
+                }
+            }
+            divergence += f64::from(h)
+                * if exact {
+                    trace
+                } else {
+                    trace / n_probes as f64
+                };
             for (yk, vk) in y.iter_mut().zip(&v) {
                 *yk += h * vk;
             }
         }
         let sq: f64 = y.iter().map(|v| f64::from(*v) * f64::from(*v)).sum();
-        match cfg.mode {
-            Mode::Proxy => (0.5 * sq) as f32,
-            Mode::LogDensity => {
-                let log_base = -0.5 * sq - 0.5 * dz as f64 * (2.0 * std::f64::consts::PI).ln();
-                (-(log_base + divergence)) as f32
-            }
-        }
+        let log_base = -0.5 * sq - 0.5 * dz as f64 * (2.0 * std::f64::consts::PI).ln();
+        (-(log_base + divergence)) as f32
     }
 }
 
@@ -232,8 +254,13 @@ impl Surrogate for FlowMatching {
                 f.du
             )));
         }
-        for (i, slot) in out.iter_mut().enumerate() {
-            *slot = f.score_one(queries, i, &cfg);
+        match cfg.mode {
+            Mode::Proxy => f.score_proxy(queries, out, cfg.steps),
+            Mode::LogDensity => {
+                for (i, slot) in out.iter_mut().enumerate() {
+                    *slot = f.log_density_nll(queries, i, &cfg);
+                }
+            }
         }
         Ok(())
     }

@@ -158,17 +158,21 @@ fn scores_do_not_depend_on_the_batch() {
     let train = Set::mixture(400, 0.0, 7);
     let q = Set::mixture(20, 1.0, 8);
     let lib = testing::in_process::<FlowMatching>().unwrap();
-    let mut s = lib
-        .create(r#"{"width": 16, "epochs": 3, "mode": "log_density", "probes": 1}"#)
-        .unwrap();
-    s.fit(&train.view(), 0, &mut oodtool_sdk::NoProgress)
-        .unwrap();
-    let mut all = vec![0.0; q.n];
-    s.score(&q.view(), &mut all).unwrap();
-    for (i, &batched) in all.iter().enumerate() {
-        let mut one = [0.0];
-        s.score(&q.view().slice(i, i + 1), &mut one).unwrap();
-        assert_eq!(one[0], batched);
+    for mode in [r#""proxy""#, r#""log_density""#] {
+        let mut s = lib
+            .create(&format!(
+                r#"{{"width": 16, "epochs": 3, "mode": {mode}, "probes": 1}}"#
+            ))
+            .unwrap();
+        s.fit(&train.view(), 0, &mut oodtool_sdk::NoProgress)
+            .unwrap();
+        let mut all = vec![0.0; q.n];
+        s.score(&q.view(), &mut all).unwrap();
+        for (i, &batched) in all.iter().enumerate() {
+            let mut one = [0.0];
+            s.score(&q.view().slice(i, i + 1), &mut one).unwrap();
+            assert_eq!(one[0], batched, "{mode}: query {i}");
+        }
     }
 }
 

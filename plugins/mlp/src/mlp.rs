@@ -51,27 +51,40 @@ impl Mlp {
         a: &'s mut Vec<f32>,
         b: &'s mut Vec<f32>,
     ) -> &'s [f32] {
+        debug_assert_eq!(x.len(), n * self.layers[0].n_in);
         a.clear();
         a.extend_from_slice(x);
         let last = self.layers.len() - 1;
         let (mut src, mut dst) = (a, b);
         for (li, l) in self.layers.iter().enumerate() {
             dst.clear();
-            dst.resize(n * l.n_out, 0.0);
-            for r in 0..n {
-                let row = &src[r * l.n_in..(r + 1) * l.n_in];
-                let out = &mut dst[r * l.n_out..(r + 1) * l.n_out];
-                out.copy_from_slice(&l.b);
-                for (k, &xk) in row.iter().enumerate() {
-                    let wk = &l.w[k * l.n_out..(k + 1) * l.n_out];
-                    for (o, &w) in out.iter_mut().zip(wk) {
-                        *o += xk * w;
-                    }
-                }
-                if li < last {
-                    for o in out.iter_mut() {
-                        *o /= 1.0 + (-*o).exp();
-                    }
+            for _ in 0..n {
+                dst.extend_from_slice(&l.b);
+            }
+            // dst = src [n, n_in] . w [n_in, n_out] + dst, row-major.
+            // SAFETY: the slices hold n*n_in, n_in*n_out and n*n_out values,
+            // as the dimensions and strides passed say.
+            unsafe {
+                matrixmultiply::sgemm(
+                    n,
+                    l.n_in,
+                    l.n_out,
+                    1.0,
+                    src.as_ptr(),
+                    l.n_in as isize,
+                    1,
+                    l.w.as_ptr(),
+                    l.n_out as isize,
+                    1,
+                    1.0,
+                    dst.as_mut_ptr(),
+                    l.n_out as isize,
+                    1,
+                );
+            }
+            if li < last {
+                for o in dst.iter_mut() {
+                    *o /= 1.0 + (-*o).exp();
                 }
             }
             std::mem::swap(&mut src, &mut dst);
