@@ -58,25 +58,17 @@ impl EnsembleConfig {
                 ),
             ));
         }
-        for (key, v) in [
-            ("width", self.width),
-            ("depth", self.depth),
-            ("epochs", self.epochs),
-            ("batch", self.batch),
-        ] {
-            if v == 0 {
-                return Err(PluginError::config(key, "must be at least 1"));
-            }
-        }
-        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            return Err(PluginError::config(
-                "learning_rate",
-                "must be a positive number",
-            ));
-        }
-        if !(0.0..0.5).contains(&self.holdout) {
-            return Err(PluginError::config("holdout", "must lie in [0, 0.5)"));
-        }
+        oodtool_mlp::check_training(
+            &[
+                ("width", self.width),
+                ("depth", self.depth),
+                ("epochs", self.epochs),
+                ("batch", self.batch),
+            ],
+            self.learning_rate,
+            self.holdout,
+        )
+        .map_err(|(key, problem)| PluginError::config(key, problem))?;
         if !self.min_log_var.is_finite() {
             return Err(PluginError::config("min_log_var", "must be finite"));
         }

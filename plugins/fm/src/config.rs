@@ -46,27 +46,19 @@ impl Default for FmConfig {
 
 impl FmConfig {
     pub fn validate(&self) -> Result<(), PluginError> {
-        for (key, v) in [
-            ("width", self.width),
-            ("depth", self.depth),
-            ("epochs", self.epochs),
-            ("batch", self.batch),
-            ("steps", self.steps),
-            ("probes", self.probes),
-        ] {
-            if v == 0 {
-                return Err(PluginError::config(key, "must be at least 1"));
-            }
-        }
-        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            return Err(PluginError::config(
-                "learning_rate",
-                "must be a positive number",
-            ));
-        }
-        if !(0.0..0.5).contains(&self.holdout) {
-            return Err(PluginError::config("holdout", "must lie in [0, 0.5)"));
-        }
+        oodtool_mlp::check_training(
+            &[
+                ("width", self.width),
+                ("depth", self.depth),
+                ("epochs", self.epochs),
+                ("batch", self.batch),
+                ("steps", self.steps),
+                ("probes", self.probes),
+            ],
+            self.learning_rate,
+            self.holdout,
+        )
+        .map_err(|(key, problem)| PluginError::config(key, problem))?;
         Ok(())
     }
 

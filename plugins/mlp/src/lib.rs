@@ -71,3 +71,23 @@ impl EarlyStopping {
         self.stale >= self.patience
     }
 }
+
+/// Checks the training settings the trained surrogates share: every count at
+/// least 1, a positive finite learning rate, a held-out fraction in
+/// [0, 0.5). The error names the key and the problem.
+pub fn check_training(
+    counts: &[(&'static str, usize)],
+    learning_rate: f64,
+    holdout: f64,
+) -> Result<(), (&'static str, &'static str)> {
+    if let Some((key, _)) = counts.iter().find(|(_, v)| *v == 0) {
+        return Err((key, "must be at least 1"));
+    }
+    if !(learning_rate > 0.0 && learning_rate.is_finite()) {
+        return Err(("learning_rate", "must be a positive number"));
+    }
+    if !(0.0..0.5).contains(&holdout) {
+        return Err(("holdout", "must lie in [0, 0.5)"));
+    }
+    Ok(())
+}
