@@ -2,7 +2,7 @@
 //! autodiff and AdamW, with early stopping on the held-out part.
 
 use candle_core::{Device, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_nn::Optimizer;
 use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom};
 
@@ -68,15 +68,7 @@ pub fn train(
 ) -> Result<Mlp, PluginError> {
     let dev = Device::Cpu;
     let params = Params::new(&mlp, &dev).map_err(err)?;
-    let mut opt = AdamW::new(
-        params.all(),
-        ParamsAdamW {
-            lr: cfg.learning_rate,
-            weight_decay: 0.0,
-            ..ParamsAdamW::default()
-        },
-    )
-    .map_err(err)?;
+    let mut opt = params.optimizer(cfg.learning_rate).map_err(err)?;
     let dz = data.dz;
     let floor = f64::from(cfg.min_log_var);
     let mut order = train.to_vec();

@@ -55,6 +55,22 @@ fn probes_for(row: &[f32], dz: usize, count: usize) -> Vec<f32> {
 }
 
 impl Fitted {
+    /// `stats` are the means and deviations of (z, u) and of z_pred.
+    fn new(dz: usize, du: usize, stats: [Vec<f32>; 4], field: Mlp) -> Fitted {
+        let [c_mean, c_std, y_mean, y_std] = stats;
+        Fitted {
+            dz,
+            du,
+            c_mean,
+            c_std,
+            y_mean,
+            y_std,
+            field,
+            bufs: Default::default(),
+            input: Vec::new(),
+        }
+    }
+
     /// Standardized conditioning (z, u) of query i.
     fn condition(&self, q: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
         out.clear();
@@ -225,17 +241,7 @@ impl Surrogate for FlowMatching {
             &mut rng,
             &mut done,
         )?;
-        self.fitted = Some(Fitted {
-            dz,
-            du,
-            c_mean,
-            c_std,
-            y_mean,
-            y_std,
-            field,
-            bufs: Default::default(),
-            input: Vec::new(),
-        });
+        self.fitted = Some(Fitted::new(dz, du, [c_mean, c_std, y_mean, y_std], field));
         Ok(())
     }
 
@@ -297,17 +303,7 @@ impl Surrogate for FlowMatching {
         if !r.finished() || c_mean.len() != dz + du || y_mean.len() != dz {
             return Err(bad("trailing or inconsistent data"));
         }
-        self.fitted = Some(Fitted {
-            dz,
-            du,
-            c_mean,
-            c_std,
-            y_mean,
-            y_std,
-            field,
-            bufs: Default::default(),
-            input: Vec::new(),
-        });
+        self.fitted = Some(Fitted::new(dz, du, [c_mean, c_std, y_mean, y_std], field));
         Ok(())
     }
 }

@@ -1,7 +1,7 @@
 //! Training the vector field by the flow-matching regression, with candle.
 
 use candle_core::{Device, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_nn::Optimizer;
 use oodtool_mlp::{EarlyStopping, Mlp, Params};
 use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom, Rng};
@@ -70,15 +70,7 @@ pub fn train(
     // A fixed draw of (s, eps) for the held-out loss, so epochs compare.
     let held_batch = batch(data, held, rng);
     let params = Params::new(&init, &dev).map_err(err)?;
-    let mut opt = AdamW::new(
-        params.all(),
-        ParamsAdamW {
-            lr: cfg.learning_rate,
-            weight_decay: 0.0,
-            ..ParamsAdamW::default()
-        },
-    )
-    .map_err(err)?;
+    let mut opt = params.optimizer(cfg.learning_rate).map_err(err)?;
     let mut order = rest.to_vec();
     let mut best = init;
     let mut stopping = EarlyStopping::new(cfg.patience);

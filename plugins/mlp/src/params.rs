@@ -1,6 +1,7 @@
 //! The same network as candle variables, for training with autodiff.
 
 use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, ParamsAdamW};
 
 use crate::{Layer, Mlp};
 
@@ -58,5 +59,18 @@ impl Params {
             .iter()
             .flat_map(|(w, b)| [w.clone(), b.clone()])
             .collect()
+    }
+
+    /// AdamW over every parameter, without weight decay.
+    pub fn optimizer(&self, learning_rate: f64) -> candle_core::Result<AdamW> {
+        use candle_nn::Optimizer;
+        AdamW::new(
+            self.all(),
+            ParamsAdamW {
+                lr: learning_rate,
+                weight_decay: 0.0,
+                ..ParamsAdamW::default()
+            },
+        )
     }
 }
