@@ -73,5 +73,5 @@ lint: deps
 
 # Release build of FAISS is a second 5-minute compile.
 bench: deps $(PYENV)/bin/python
-	$(CARGO) build --release --locked -p oodtool-knn -p oodtool-fm
+	$(CARGO) build --release --locked -p oodtool-knn -p oodtool-fm -p oodtool-ensemble
 	$(CARGO) bench --locked -p oodtool-tests

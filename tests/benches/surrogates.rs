@@ -1,75 +1,194 @@
-//! Scoring throughput of the flow-matching plugin (proxy mode, L = 10,
-//! width-256 SiLU MLP with 3 hidden layers, Dz = 64) through the plugin ABI
-//! for the 64-candidate step of a safety filter and a batch of 1024, beside
-//! the same computation jitted in JAX (models/bench_fm_reference.py) on the
-//! same machine. Run with `make bench`, or set OODTOOL_PYTHON to a Python
-//! with JAX.
+//! Training time and scoring throughput of the fm and ensemble plugins,
+//! through the plugin ABI, beside the same networks written plainly in JAX
+//! (models/bench_surrogates_reference.py) on the same machine and shapes.
+//!
+//! - fm: width-256 SiLU MLP with 3 hidden layers, Dz = 64, Du = 2, proxy
+//!   score with L = 10 Euler steps.
+//! - ensemble: the plugin's defaults (M = 10 members, width 64, 2 hidden
+//!   layers), Dz = 64, Du = 2, closed-form order-2 JRD.
+//!
+//! Scoring: the 64-candidate step of a safety filter and a batch of 1024,
+//! median of REPEATS calls. Training: 3 epochs of 4096 samples at batch 256
+//! (no held-out part, so no early stop); JAX's figure leaves out its compile.
+//! Rounds alternate oodtool and JAX so both see the same load; the figure
+//! is the median over ROUNDS of the time ratio oodtool / JAX (below 1:
+//! oodtool is faster). Run with `make bench`, or set OODTOOL_PYTHON to a
+//! Python with JAX and optax.
 
 use std::process::Command;
 use std::time::Instant;
 
-use oodtool_sdk::NoProgress;
+use oodtool_sdk::{NoProgress, PluginLibrary as Library, SurrogateInstance as Detector};
 use oodtool_tests::{profile_dir, registry_in, workspace_root, Set};
 
 const DZ: usize = 64;
 const DU: usize = 2;
-const REPEATS: usize = 31;
+const REPEATS: usize = 21;
+const ROUNDS: usize = 3;
+const TRAIN_N: usize = 4096;
+const EPOCHS: usize = 3;
+const BATCH: usize = 256;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }
 
-fn main() {
-    let reg = registry_in(&[&profile_dir()]);
-    let lib = reg
-        .get("fm")
-        .expect("build the fm plugin: cargo build --release -p oodtool-fm");
-    let mut fm = lib
-        .create(r#"{"width": 256, "depth": 3, "epochs": 1, "steps": 10}"#)
-        .unwrap();
-    fm.fit(
-        &Set::gaussian(512, DZ, DU, 0.0, 1).view(),
-        0,
-        &mut NoProgress,
-    )
-    .unwrap();
+fn jax(args: &[String]) -> Option<f64> {
     let root = workspace_root();
     let python = std::env::var("OODTOOL_PYTHON").unwrap_or_else(|_| {
         root.join("deps/pyenv/bin/python")
             .to_string_lossy()
             .into_owned()
     });
-    println!("fm proxy score, Dz = {DZ}, width 256 x 3, L = 10, median of {REPEATS}:");
-    for batch in [64usize, 1024] {
-        let q = Set::gaussian(batch, DZ, DU, 0.3, 2);
-        let mut out = vec![0.0; batch];
-        fm.score(&q.view(), &mut out).unwrap();
-        let ours = median(
-            (0..REPEATS)
-                .map(|_| {
-                    let t = Instant::now();
-                    fm.score(&q.view(), &mut out).unwrap();
-                    t.elapsed().as_secs_f64()
-                })
+    Command::new(python)
+        .arg(root.join("models/bench_surrogates_reference.py"))
+        .args(args)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| serde_json::from_slice::<serde_json::Value>(&o.stdout).ok())
+        .and_then(|v| v["seconds"].as_f64())
+}
+
+struct Case {
+    label: String,
+    ours: Box<dyn FnMut() -> f64>,
+    jax: Vec<String>,
+}
+
+fn strings(v: &[usize]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
+fn fitted(lib: &Library, config: &str) -> Detector {
+    let mut d = lib.create(config).unwrap();
+    d.fit(
+        &Set::gaussian(512, DZ, DU, 0.0, 1).view(),
+        0,
+        &mut NoProgress,
+    )
+    .unwrap();
+    d
+}
+
+fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case {
+    let q = Set::gaussian(batch, DZ, DU, 0.3, 2);
+    let mut out = vec![0.0; batch];
+    d.score(&q.view(), &mut out).unwrap();
+    Case {
+        label: format!("{label} score, batch {batch}"),
+        ours: Box::new(move || {
+            median(
+                (0..REPEATS)
+                    .map(|_| {
+                        let t = Instant::now();
+                        d.score(&q.view(), &mut out).unwrap();
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            )
+        }),
+        jax,
+    }
+}
+
+fn training(label: &str, lib: &'static Library, config: String, jax: Vec<String>) -> Case {
+    let data = Set::gaussian(TRAIN_N, DZ, DU, 0.0, 3);
+    Case {
+        label: format!("{label} train, {EPOCHS} epochs of {TRAIN_N}"),
+        ours: Box::new(move || {
+            let mut d = lib.create(&config).unwrap();
+            let t = Instant::now();
+            d.fit(&data.view(), 0, &mut NoProgress).unwrap();
+            t.elapsed().as_secs_f64()
+        }),
+        jax,
+    }
+}
+
+fn main() {
+    let reg = Box::leak(Box::new(registry_in(&[&profile_dir()])));
+    let fm: &'static Library = reg
+        .get("fm")
+        .expect("build the plugins: cargo build --release -p oodtool-fm -p oodtool-ensemble");
+    let ens: &'static Library = reg
+        .get("ensemble")
+        .expect("build the plugins: cargo build --release -p oodtool-fm -p oodtool-ensemble");
+    let fm_net = r#""width": 256, "depth": 3, "steps": 10"#;
+    let train_common = format!(r#""epochs": {EPOCHS}, "batch": {BATCH}, "holdout": 0.0"#);
+    let mut cases = Vec::new();
+    for batch in [64, 1024] {
+        cases.push(scoring(
+            "fm",
+            fitted(fm, &format!("{{{fm_net}, \"epochs\": 1}}")),
+            batch,
+            ["fm-score".into()]
+                .into_iter()
+                .chain(strings(&[DZ, DU, 256, 3, 10, batch, REPEATS]))
                 .collect(),
-        );
-        let jax = Command::new(&python)
-            .arg(root.join("models/bench_fm_reference.py"))
-            .args([DZ, DU, 256, 3, 10, batch, REPEATS].map(|v| v.to_string()))
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .and_then(|o| serde_json::from_slice::<serde_json::Value>(&o.stdout).ok())
-            .and_then(|v| v["seconds"].as_f64());
-        match jax {
-            Some(j) => println!(
-                "  batch {batch:>5}: oodtool {:>8.3} ms   jax {:>8.3} ms   time ratio oodtool/jax {:.2}",
-                ours * 1e3,
-                j * 1e3,
-                ours / j
-            ),
-            None => println!("  batch {batch:>5}: oodtool {:>8.3} ms   (no JAX reference: set OODTOOL_PYTHON)", ours * 1e3),
+        ));
+    }
+    for batch in [64, 1024] {
+        cases.push(scoring(
+            "ensemble",
+            fitted(ens, r#"{"epochs": 1}"#),
+            batch,
+            ["ensemble-score".into()]
+                .into_iter()
+                .chain(strings(&[DZ, DU, 64, 2, 10, batch, REPEATS]))
+                .collect(),
+        ));
+    }
+    cases.push(training(
+        "fm",
+        fm,
+        format!("{{{fm_net}, {train_common}}}"),
+        ["fm-train".into()]
+            .into_iter()
+            .chain(strings(&[DZ, DU, 256, 3, TRAIN_N, EPOCHS, BATCH]))
+            .collect(),
+    ));
+    cases.push(training(
+        "ensemble",
+        ens,
+        format!("{{{train_common}}}"),
+        ["ensemble-train".into()]
+            .into_iter()
+            .chain(strings(&[DZ, DU, 64, 2, 10, TRAIN_N, EPOCHS, BATCH]))
+            .collect(),
+    ));
+    // `cargo bench --bench surrogates -- TEXT` runs the cases whose label holds TEXT.
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    cases.retain(|c| only.iter().all(|o| c.label.contains(o.as_str())));
+    println!("oodtool vs JAX, median over {ROUNDS} alternating rounds (Dz = {DZ}, Du = {DU}):");
+    for mut c in cases {
+        let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..ROUNDS {
+            let o = (c.ours)();
+            ours.push(o);
+            if let Some(j) = jax(&c.jax) {
+                theirs.push(j);
+                ratios.push(o / j);
+            }
+        }
+        if ratios.is_empty() {
+            println!(
+                "  {:<36} oodtool {:>10.3} ms   (no JAX reference: set OODTOOL_PYTHON)",
+                c.label,
+                median(ours) * 1e3
+            );
+        } else {
+            println!(
+                "  {:<36} oodtool {:>10.3} ms   jax {:>10.3} ms   ratio oodtool/jax {:.2}",
+                c.label,
+                median(ours) * 1e3,
+                median(theirs) * 1e3,
+                median(ratios)
+            );
         }
     }
 }

@@ -26,6 +26,8 @@ pub struct EnsembleConfig {
     /// Score log(max(JRD, eps)) instead of JRD.
     pub log_score: bool,
     pub eps: f64,
+    /// Scoring threads (rows of a batch split between them); 0 = one per core.
+    pub threads: usize,
 }
 
 impl Default for EnsembleConfig {
@@ -43,6 +45,7 @@ impl Default for EnsembleConfig {
             patience: 8,
             log_score: false,
             eps: 1e-12,
+            threads: 0,
         }
     }
 }
@@ -136,6 +139,12 @@ impl EnsembleConfig {
                 "number",
                 "1e-12",
                 "floor inside the log of log_score",
+            ),
+            ConfigKey::new(
+                "threads",
+                "integer",
+                "0",
+                "scoring threads, the batch split by rows (0: one per core)",
             ),
         ]
     }

@@ -4,10 +4,12 @@
 //! Jensen-Renyi divergence of order 2 between the members' predictions
 //! (`jrd`), in closed form.
 //!
-//! Training uses candle (autodiff, AdamW) on the CPU; scoring uses a plain
-//! forward pass over the fitted weights, with buffers reused between calls.
+//! Training uses candle (autodiff, AdamW) on the CPU. Scoring runs all
+//! members as one ONNX graph on ONNX Runtime, then the divergence with the
+//! batch split by rows over `threads` threads.
 
 pub mod config;
+mod graph;
 pub mod jrd;
 mod state;
 pub mod train;
@@ -16,22 +18,19 @@ use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate,
 use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
 
 pub use config::EnsembleConfig;
-use oodtool_mlp::{floored, moments, standardize, Mlp};
+use oodtool_mlp::{moments, standardize, Mlp};
 
 pub struct Ensemble {
     config: EnsembleConfig,
     fitted: Option<Fitted>,
 }
 
+/// One scoring thread's buffers.
 #[derive(Default)]
 pub(crate) struct Scratch {
-    x: Vec<f32>,
-    a: Vec<f32>,
-    b: Vec<f32>,
-    /// Per member, [n, 2 dz] outputs.
-    outs: Vec<Vec<f32>>,
     mean: Vec<f32>,
-    log_var: Vec<f32>,
+    raw_log_var: Vec<f32>,
+    jrd: jrd::Scratch,
 }
 
 pub(crate) struct Fitted {
@@ -42,7 +41,56 @@ pub(crate) struct Fitted {
     pub y_mean: Vec<f32>,
     pub y_std: Vec<f32>,
     pub members: Vec<Mlp>,
-    pub scratch: Scratch,
+    /// Standardized query features, the members' outputs [M, n, 2 dz], and
+    /// one scratch per scoring thread.
+    pub x: Vec<f32>,
+    pub outs: Vec<f32>,
+    pub scratch: Vec<Scratch>,
+    /// The members' graph, started on first use so that fitting never
+    /// needs ONNX Runtime.
+    pub runner: Option<graph::MembersRunner>,
+}
+
+/// Batches smaller than this are scored on the calling thread alone: a
+/// thread costs more to start than it would save.
+const ROWS_PER_THREAD: usize = 16;
+
+/// The members' raw outputs for a batch: [m, n, 2 dz].
+#[derive(Clone, Copy)]
+struct Outputs<'a> {
+    values: &'a [f32],
+    n: usize,
+    m: usize,
+    dz: usize,
+}
+
+/// Scores rows `first..first + out.len()` of the batch.
+fn score_rows(
+    o: Outputs<'_>,
+    cfg: &EnsembleConfig,
+    first: usize,
+    s: &mut Scratch,
+    out: &mut [f32],
+) {
+    let Outputs { values, n, m, dz } = o;
+    // The divergence is invariant to the per-dimension scale of the
+    // target, so it is computed in standardized units.
+    for (r, slot) in out.iter_mut().enumerate() {
+        let i = first + r;
+        s.mean.clear();
+        s.raw_log_var.clear();
+        for k in 0..m {
+            let row = &values[(k * n + i) * 2 * dz..(k * n + i + 1) * 2 * dz];
+            s.mean.extend_from_slice(&row[..dz]);
+            s.raw_log_var.extend_from_slice(&row[dz..]);
+        }
+        let d = jrd::jrd_floored_with(&mut s.jrd, &s.mean, &s.raw_log_var, cfg.min_log_var, m, dz);
+        *slot = if cfg.log_score {
+            d.max(cfg.eps).ln() as f32
+        } else {
+            d as f32
+        };
+    }
 }
 
 fn features(t: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
@@ -147,17 +195,16 @@ impl Surrogate for Ensemble {
             y_mean,
             y_std,
             members,
-            scratch: Scratch::default(),
+            x: Vec::new(),
+            outs: Vec::new(),
+            scratch: Vec::new(),
+            runner: None,
         });
         Ok(())
     }
 
     fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError> {
-        let (log_score, eps, floor) = (
-            self.config.log_score,
-            self.config.eps,
-            self.config.min_log_var,
-        );
+        let cfg = self.config.clone();
         let f = self
             .fitted
             .as_mut()
@@ -172,36 +219,41 @@ impl Surrogate for Ensemble {
             )));
         }
         let (n, dz, m) = (queries.len(), f.dz, f.members.len());
-        let s = &mut f.scratch;
-        s.x.clear();
+        f.x.clear();
         for i in 0..n {
-            features(queries, i, &mut s.x);
+            features(queries, i, &mut f.x);
         }
-        standardize(&mut s.x, &f.x_mean, &f.x_std);
-        s.outs.resize_with(m, Vec::new);
-        for (member, o) in f.members.iter().zip(s.outs.iter_mut()) {
-            let y = member.forward(&s.x, n, &mut s.a, &mut s.b);
-            o.clear();
-            o.extend_from_slice(y);
+        standardize(&mut f.x, &f.x_mean, &f.x_std);
+        if f.runner.is_none() {
+            f.runner = Some(graph::MembersRunner::new(&f.members, 1)?);
         }
-        // The divergence is invariant to the per-dimension scale of the
-        // target, so it is computed in standardized units.
-        for (i, slot) in out.iter_mut().enumerate() {
-            s.mean.clear();
-            s.log_var.clear();
-            for o in &s.outs {
-                let row = &o[i * 2 * dz..(i + 1) * 2 * dz];
-                s.mean.extend_from_slice(&row[..dz]);
-                s.log_var
-                    .extend(row[dz..].iter().map(|&r| floored(r, floor)));
+        let runner = f.runner.as_mut().expect("started above");
+        runner.run(&f.x, n, &mut f.outs)?;
+        let threads = match cfg.threads {
+            0 => std::thread::available_parallelism().map_or(1, |t| t.get()),
+            t => t,
+        }
+        .min(n.div_ceil(ROWS_PER_THREAD))
+        .max(1);
+        f.scratch.resize_with(threads, Scratch::default);
+        let rows = n.div_ceil(threads);
+        let outs = Outputs {
+            values: &f.outs,
+            n,
+            m,
+            dz,
+        };
+        let mut blocks = out.chunks_mut(rows).zip(f.scratch.iter_mut()).enumerate();
+        let first = blocks.next();
+        std::thread::scope(|scope| {
+            for (b, (o, s)) in blocks {
+                let cfg = &cfg;
+                scope.spawn(move || score_rows(outs, cfg, b * rows, s, o));
             }
-            let d = jrd::jrd(&s.mean, &s.log_var, m, dz);
-            *slot = if log_score {
-                d.max(eps).ln() as f32
-            } else {
-                d as f32
-            };
-        }
+            if let Some((_, (o, s))) = first {
+                score_rows(outs, &cfg, 0, s, o);
+            }
+        });
         Ok(())
     }
 

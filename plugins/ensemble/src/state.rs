@@ -53,6 +53,9 @@ pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
         y_mean,
         y_std,
         members,
-        scratch: Default::default(),
+        x: Vec::new(),
+        outs: Vec::new(),
+        scratch: Vec::new(),
+        runner: None,
     })
 }

@@ -109,3 +109,77 @@ fn can_be_negative_when_variances_differ_widely() {
     let v = jrd(&[0.0, 0.0], &[0.0, 6.0], 2, 1);
     assert!(v < 0.0, "{v}");
 }
+
+/// The formula term by term over all M^2 pairs, one logarithm per dimension.
+fn jrd_by_the_formula(mean: &[f32], log_var: &[f32], m: usize, d: usize) -> f64 {
+    let mut terms = Vec::new();
+    for i in 0..m {
+        for j in 0..m {
+            let a: f64 = (0..d)
+                .map(|k| {
+                    let s =
+                        f64::from(log_var[i * d + k]).exp() + f64::from(log_var[j * d + k]).exp();
+                    let diff = f64::from(mean[i * d + k]) - f64::from(mean[j * d + k]);
+                    s.ln() + diff * diff / s
+                })
+                .sum();
+            terms.push(-0.5 * a);
+        }
+    }
+    let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lse = max + terms.iter().map(|t| (t - max).exp()).sum::<f64>().ln();
+    let members: f64 = (0..m * d)
+        .map(|i| 0.5 * (std::f64::consts::LN_2 + f64::from(log_var[i])))
+        .sum::<f64>()
+        / m as f64;
+    -(lse - 2.0 * (m as f64).ln()) - members
+}
+
+#[test]
+fn pairwise_shortcuts_match_the_formula() {
+    let mut rng = StdRng::seed_from_u64(11);
+    // The last case has log-variances whose 8-dimension products leave
+    // f64's range, so the per-dimension fallback runs.
+    for (m, d, spread) in [
+        (2, 1, 1.0),
+        (3, 7, 2.0),
+        (10, 64, 3.0),
+        (5, 17, 8.0),
+        (4, 24, 120.0),
+    ] {
+        let mean: Vec<f32> = (0..m * d).map(|_| rng.gen_range(-2.0..2.0)).collect();
+        let log_var: Vec<f32> = (0..m * d).map(|_| rng.gen_range(-spread..spread)).collect();
+        let (got, want) = (
+            jrd(&mean, &log_var, m, d),
+            jrd_by_the_formula(&mean, &log_var, m, d),
+        );
+        assert!(
+            (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+            "M {m}, d {d}: {got} vs {want}"
+        );
+    }
+}
+
+#[test]
+fn floored_form_matches_the_floored_log_variances() {
+    use oodtool_ensemble::jrd::{jrd_floored_with, Scratch};
+    let mut rng = StdRng::seed_from_u64(12);
+    for (m, d, floor, spread) in [
+        (3, 5, -8.0f32, 3.0f32),
+        (10, 64, -8.0, 12.0),
+        (4, 9, -2.0, 40.0),
+    ] {
+        let mean: Vec<f32> = (0..m * d).map(|_| rng.gen_range(-2.0..2.0)).collect();
+        let raw: Vec<f32> = (0..m * d).map(|_| rng.gen_range(-spread..spread)).collect();
+        let log_var: Vec<f32> = raw
+            .iter()
+            .map(|&r| oodtool_mlp::floored(r, floor))
+            .collect();
+        let want = jrd_by_the_formula(&mean, &log_var, m, d);
+        let got = jrd_floored_with(&mut Scratch::default(), &mean, &raw, floor, m, d);
+        assert!(
+            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "M {m}, d {d}: {got} vs {want}"
+        );
+    }
+}

@@ -25,6 +25,8 @@ pub struct FmConfig {
     pub probes: usize,
     pub holdout: f64,
     pub patience: usize,
+    /// ONNX Runtime threads for the proxy score; 0 = one per physical core.
+    pub threads: usize,
 }
 
 impl Default for FmConfig {
@@ -40,6 +42,7 @@ impl Default for FmConfig {
             probes: 16,
             holdout: 0.1,
             patience: 8,
+            threads: 0,
         }
     }
 }
@@ -108,6 +111,12 @@ impl FmConfig {
                 "integer",
                 "8",
                 "epochs without held-out improvement before stopping",
+            ),
+            ConfigKey::new(
+                "threads",
+                "integer",
+                "0",
+                "ONNX Runtime threads for the proxy score (0: one per physical core)",
             ),
         ]
     }

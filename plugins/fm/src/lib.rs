@@ -8,9 +8,12 @@
 //! log-determinant term, so it ranks like the density only roughly.
 //!
 //! Everything is in standardized units (z_pred, z and u each standardized
-//! on the training set). Training uses candle; scoring a plain forward pass.
+//! on the training set). Training uses candle; the proxy score runs as one
+//! ONNX graph on ONNX Runtime, the log-density mode as a plain forward pass
+//! with forward-mode tangents.
 
 pub mod config;
+mod graph;
 mod train;
 
 use oodtool_mlp::bytes::{Reader, Writer};
@@ -37,6 +40,10 @@ struct Fitted {
     field: Mlp,
     bufs: [Vec<f32>; 4],
     input: Vec<f32>,
+    /// The proxy graph's session, and its standardized inputs.
+    proxy: Option<graph::ProxyRunner>,
+    y: Vec<f32>,
+    cond: Vec<f32>,
 }
 
 const MAGIC: &[u8; 8] = b"OODFM001";
@@ -68,6 +75,9 @@ impl Fitted {
             field,
             bufs: Default::default(),
             input: Vec::new(),
+            proxy: None,
+            y: Vec::new(),
+            cond: Vec::new(),
         }
     }
 
@@ -83,41 +93,36 @@ impl Fitted {
         );
     }
 
-    /// The proxy score for the whole batch: every Euler step runs the
-    /// network once over all queries.
-    fn score_proxy(&mut self, q: &Transitions<'_>, out: &mut [f32], steps: usize) {
-        let (n, dz) = (q.len(), self.dz);
-        let dc = dz + self.du;
-        let width = dz + 1 + dc;
-        let mut y = q.z_pred().to_vec();
-        standardize(&mut y, &self.y_mean, &self.y_std);
-        let mut cond = Vec::with_capacity(n * dc);
-        let mut row = Vec::with_capacity(dc);
+    /// The proxy score for the whole batch, through the graph of the
+    /// unrolled Euler steps.
+    fn score_proxy(
+        &mut self,
+        q: &Transitions<'_>,
+        out: &mut [f32],
+        cfg: &FmConfig,
+    ) -> Result<(), PluginError> {
+        let (n, dz, dc) = (q.len(), self.dz, self.dz + self.du);
+        if self.proxy.is_none() {
+            self.proxy = Some(graph::ProxyRunner::new(
+                &self.field,
+                dz,
+                dc,
+                cfg.steps,
+                cfg.threads,
+            )?);
+        }
+        self.y.clear();
+        self.y.extend_from_slice(q.z_pred());
+        standardize(&mut self.y, &self.y_mean, &self.y_std);
+        self.cond.clear();
+        self.cond.reserve(n * dc);
         for i in 0..n {
-            self.condition(q, i, &mut row);
-            cond.extend_from_slice(&row);
-        }
-        let h = 1.0 / steps as f32;
-        let [a, b, _, _] = &mut self.bufs;
-        for l in 0..steps {
-            self.input.clear();
-            self.input.reserve(n * width);
-            for i in 0..n {
-                self.input.extend_from_slice(&y[i * dz..(i + 1) * dz]);
-                self.input.push(l as f32 * h);
-                self.input.extend_from_slice(&cond[i * dc..(i + 1) * dc]);
-            }
-            let v = self.field.forward(&self.input, n, a, b);
-            for (yk, vk) in y.iter_mut().zip(v) {
-                *yk += h * vk;
+            for (j, v) in q.z_row(i).iter().chain(q.u_row(i)).enumerate() {
+                self.cond.push((v - self.c_mean[j]) / self.c_std[j]);
             }
         }
-        for (slot, yi) in out.iter_mut().zip(y.chunks_exact(dz)) {
-            *slot = (0.5
-                * yi.iter()
-                    .map(|v| f64::from(*v) * f64::from(*v))
-                    .sum::<f64>()) as f32;
-        }
+        let runner = self.proxy.as_mut().expect("started above");
+        runner.run(&self.y, &self.cond, out)
     }
 
     /// The negative log-density of query i: Euler steps with the divergence
@@ -261,7 +266,7 @@ impl Surrogate for FlowMatching {
             )));
         }
         match cfg.mode {
-            Mode::Proxy => f.score_proxy(queries, out, cfg.steps),
+            Mode::Proxy => f.score_proxy(queries, out, &cfg)?,
             Mode::LogDensity => {
                 for (i, slot) in out.iter_mut().enumerate() {
                     *slot = f.log_density_nll(queries, i, &cfg);
