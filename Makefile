@@ -4,7 +4,7 @@
 # Both install what they need first (Debian packages for FAISS and OpenBLAS).
 
 CARGO ?= cargo
-APT_PACKAGES := cmake g++ make pkg-config libopenblas-dev liblapack-dev
+APT_PACKAGES := cmake g++ make pkg-config libopenblas-dev liblapack-dev python3-venv python3-pip
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 DEMO := target/demo
 OODTOOL := target/debug/oodtool
@@ -64,8 +64,9 @@ demo: build
 	cd $(DEMO) && ../../$(OODTOOL) inspect det
 	@echo "demo files are in $(DEMO)/"
 
-test: build fixtures
+test: build fixtures $(PYENV)/bin/python
 	$(CARGO) test --workspace --locked
+	$(PYENV)/bin/python -m pytest -q models/tests
 
 lint: deps
 	$(CARGO) fmt --all -- --check
