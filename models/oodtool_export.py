@@ -42,12 +42,25 @@ def jvp_of(dynamics):
     return jvp
 
 
+def _obs_spec(obs_shape, obs_dtype):
+    """The encoder's input spec: a shape tuple for float32 (as before), a
+    ShapeDtypeStruct with a symbolic batch dimension for uint8."""
+    if obs_dtype == "float32":
+        return ("B",) + tuple(obs_shape)
+    if obs_dtype == "uint8":
+        (b,) = jax.export.symbolic_shape("B")
+        return jax.ShapeDtypeStruct((b,) + tuple(obs_shape), jnp.uint8)
+    raise ValueError(f"obs_dtype must be 'float32' or 'uint8', not {obs_dtype!r}")
+
+
 def export_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low, u_high, name=None, obs_name="obs",
-                         prior_std=None):
+                         prior_std=None, obs_dtype="float32"):
     """`prior_std(z, u) -> std[B, dz]`, if given, makes the dynamics a Gaussian
-    prior with mean `dynamics(z, u)`; `oodtool encode --samples K` samples it."""
+    prior with mean `dynamics(z, u)`; `oodtool encode --samples K` samples it.
+    `obs_dtype="uint8"` makes the encoder take uint8 observations (an image
+    encoder that scales to [0, 1] inside the graph)."""
     os.makedirs(out_dir, exist_ok=True)
-    obs_spec = ("B",) + tuple(obs_shape)
+    obs_spec = _obs_spec(obs_shape, obs_dtype)
     _save(encoder, [obs_spec], [obs_name], ["z"], os.path.join(out_dir, "encoder.onnx"))
     if prior_std is None:
         _save(dynamics, [("B", dz), ("B", du)], ["z", "u"], ["z_pred"], os.path.join(out_dir, "dynamics.onnx"))
@@ -60,7 +73,7 @@ def export_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low
         "format": "oodtool-world-model",
         "schema_version": SCHEMA_VERSION,
         "name": name or os.path.basename(os.path.normpath(out_dir)),
-        "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": "float32"}],
+        "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": obs_dtype}],
         "latent": [{"name": "z", "shape": [dz]}],
         "control": {"dim": du, "low": [float(x) for x in u_low], "high": [float(x) for x in u_high]},
         "encoder": {

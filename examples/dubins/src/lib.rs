@@ -9,7 +9,8 @@
 //! - [`policy`]: random steering, the expert and the start states;
 //! - [`dataset`]: episodes and the split by episode;
 //! - [`arrays`] and [`files`]: the `.npz` parts and their atomic writing;
-//! - [`stats`]: the coverage and control-spread figures of the paper.
+//! - [`stats`]: the coverage and control-spread figures of the paper;
+//! - [`report`]: the section 3 figures and tables of trained world models.
 
 pub mod arrays;
 pub mod dataset;
@@ -17,6 +18,7 @@ mod error;
 pub mod files;
 pub mod policy;
 pub mod render;
+pub mod report;
 pub mod sim;
 pub mod stats;
 

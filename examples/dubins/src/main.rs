@@ -18,7 +18,9 @@ fn main() -> ExitCode {
             }
             let user = e
                 .downcast_ref::<oodtool_dubins::Error>()
-                .is_some_and(oodtool_dubins::Error::is_user_error);
+                .is_some_and(oodtool_dubins::Error::is_user_error)
+                || e.downcast_ref::<oodtool_dubins::report::ReportError>()
+                    .is_some_and(oodtool_dubins::report::ReportError::is_user_error);
             ExitCode::from(if user { 2 } else { 1 })
         }
     }

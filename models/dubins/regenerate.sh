@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Regenerate the Dubins world models from scratch: the data, vanilla and
+# sensitivity-regularized models for each seed, their evaluation JSON
+# (models/dubins/runs/), and the bundles: seed 0's are committed
+# (models/dubins/vanilla, models/dubins/regularized), the other seeds' go to
+# target/dubins/bundles/<variant>_seed<S>/. Then checks the committed bundles
+# with the oodtool CLI, and prints how long it all took.
+#
+#   models/dubins/regenerate.sh                  # seeds 0 1, the default steps
+#   SEEDS=0 STEPS=400 models/dubins/regenerate.sh  # a quick smoke run (writes the same places)
+#
+# Extra arguments go to every train.py call. jax picks its device itself: the
+# same script runs on a GPU machine where jax sees one.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+PY=${PY:-deps/pyenv/bin/python}
+OUT=${DUBINS_OUT:-target/dubins}
+SEEDS=${SEEDS:-0 1}
+STEPS=${STEPS:-12000}
+DATA_SEED=${DATA_SEED:-0}
+PROBE_SEED=${PROBE_SEED:-1000}
+t0=$(date +%s)
+elapsed() { echo "$(( $(date +%s) - t0 ))s"; }
+
+mkdir -p "$OUT/logs"
+cargo build --release -q -p oodtool-dubins
+echo "== data (seed $DATA_SEED) and the probe set for g (seed $PROBE_SEED) [$(elapsed)]"
+cargo run --release -q -p oodtool-dubins -- generate --out "$OUT/data" --seed "$DATA_SEED"
+# Only its test split is used: rendered successors under perturbed controls, to measure the true response.
+cargo run --release -q -p oodtool-dubins -- generate --out "$OUT/probe" --seed "$PROBE_SEED" --episodes 100
+
+for seed in $SEEDS; do
+  for variant in vanilla regularized; do
+    lam=0
+    [ "$variant" = regularized ] && lam=0.4
+    if [ "$seed" = 0 ]; then bundle=models/dubins/$variant; else bundle=$OUT/bundles/${variant}_seed$seed; fi
+    echo "== $variant seed $seed -> $bundle [$(elapsed)]"
+    # The regularized run starts from the vanilla run's warm-up checkpoint (identical up to there).
+    "$PY" models/dubins/train.py --data "$OUT/data" --probe "$OUT/probe/test.npz" --seed "$seed" --lam "$lam" \
+      --variant "$variant" --steps "$STEPS" --ckpt-dir "$OUT/ckpt" --export "$bundle" "$@" \
+      2>&1 | grep --line-buffered -v "^WARNING\|Warning" | tee "$OUT/logs/${variant}_seed$seed.log"
+  done
+done
+
+echo "== CLI checks of the committed bundles [$(elapsed)]"
+cargo build -q -p oodtool
+for variant in vanilla regularized; do
+  b=models/dubins/$variant
+  [ -f "$b/bundle.json" ] || continue
+  target/debug/oodtool inspect "$b"
+  target/debug/oodtool encode --model "$b" --obs "$OUT/data/test.npz" --out "$OUT/enc_$variant.npz"
+  g=$("$PY" -c "import json; r = json.load(open('models/dubins/runs/${variant}_seed0.json')); print(r['g'] or r['g_reference']['g'])")
+  # The finite differences run the float32 dynamics with a step of 1e-3 of the control range: their
+  # round-off is ~1e-3 to 1e-2 of a norm this small, so the JVP check gets a 2% tolerance (the JVP graph
+  # itself matches jax.jvp to ~1e-7, see the run JSON's export check).
+  target/debug/oodtool sensitivity --model "$b" --data "$OUT/enc_$variant.npz" --g "$g" --group near --check-jvp \
+    --tolerance 0.02 --out "$OUT/sens_$variant.csv"
+done
+echo "== regenerated in $(elapsed)"
