@@ -1,0 +1,84 @@
+//! The committed Dubins world models (models/dubins/{vanilla,regularized})
+//! load in oodtool, encode a freshly generated test split, and pass the
+//! JVP-against-finite-differences check.
+
+use std::path::Path;
+use std::process::Command;
+
+use oodtool_tests::{oodtool, profile_dir, stderr, stdout, workspace_root};
+
+fn generate(dir: &Path) {
+    let bin = profile_dir().join(format!("dubins{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        bin.exists(),
+        "{} is missing: run `cargo build --workspace` first",
+        bin.display()
+    );
+    let o = Command::new(bin)
+        .args(["generate", "--out"])
+        .arg(dir)
+        .args(["--seed", "7", "--episodes", "40"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn check(variant: &str) {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    generate(&d.join("data"));
+    let model = workspace_root().join("models/dubins").join(variant);
+    let m = model.to_str().unwrap();
+    let o = oodtool(d, &["inspect", m]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            m,
+            "--obs",
+            "data/test.npz",
+            "--out",
+            "tr.npz",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("near"), "{}", stdout(&o));
+    let o = oodtool(
+        d,
+        &[
+            "sensitivity",
+            "--model",
+            m,
+            "--data",
+            "tr.npz",
+            "--group",
+            "near",
+            "--check-jvp",
+            // The latents are of unit scale and the control moves them little:
+            // f32 rounding over the finite-difference step alone is ~1e-3.
+            "--tolerance",
+            "1e-2",
+            "--json",
+        ],
+    );
+    assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(r["n"].as_u64().unwrap() > 100, "{r}");
+    assert_eq!(r["jvp_check"]["disagreeing"], 0, "{r}");
+    assert!(
+        r["jvp_check"]["max_relative_error"].as_f64().unwrap() < 1e-2,
+        "{r}"
+    );
+}
+
+#[test]
+fn the_vanilla_bundle_encodes_and_passes_the_jvp_check() {
+    check("vanilla");
+}
+
+#[test]
+fn the_regularized_bundle_encodes_and_passes_the_jvp_check() {
+    check("regularized");
+}
