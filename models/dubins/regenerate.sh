@@ -54,7 +54,7 @@ for variant in vanilla regularized; do
   # The finite differences run the float32 dynamics with a step of 1e-3 of the control range: their
   # round-off is ~1e-3 to 1e-2 of a norm this small, so the JVP check gets a 2% tolerance (the JVP graph
   # itself matches jax.jvp to ~1e-7, see the run JSON's export check).
-  target/debug/oodtool sensitivity --model "$b" --data "$OUT/enc_$variant.npz" --g "$g" --group near --check-jvp --tolerance 1e-2 \
+  target/debug/oodtool sensitivity --model "$b" --data "$OUT/enc_$variant.npz" --g "$g" --group near --check-jvp \
     --tolerance 0.02 --out "$OUT/sens_$variant.csv"
 done
 echo "== regenerated in $(elapsed)"
