@@ -290,8 +290,15 @@ fn model_section(out: &mut String, ctx: &Context<'_>, m: &ModelReport, scale: &C
                 .map(|s| format!(", {} per image", sig(s)))
                 .unwrap_or_default()
         ));
+        let trained = r.lam.is_none_or(|l| l > 0.0);
         match (r.g, r.g_reference) {
-            (Some(g), _) => facts.push(format!("g = {} (the margin it trained with)", sig(g))),
+            (Some(g), _) if trained => {
+                facts.push(format!("g = {} (the margin it trained with)", sig(g)))
+            }
+            (Some(g), _) => facts.push(format!(
+                "g = {} (the margin a regularized run sets; λ = 0, so this run did not train with it)",
+                sig(g)
+            )),
             (None, Some(g)) => facts.push(format!(
                 "g = {} (the margin a regularized run sets at the same warm-up step; this run has none)",
                 sig(g)

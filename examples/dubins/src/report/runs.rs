@@ -31,7 +31,8 @@ pub struct Run {
     pub path: PathBuf,
     pub variant: String,
     pub seed: i64,
-    /// The margin the run trained with; `None` for a vanilla run.
+    /// The margin of the run (a vanilla run may record the one it would
+    /// have used: see `lam`).
     pub g: Option<f64>,
     /// The margin a regularized run would set at the same warm-up step.
     pub g_reference: Option<f64>,
@@ -175,7 +176,8 @@ pub fn parse_run(path: &Path, text: &str) -> Result<Run> {
         variant,
         seed,
         g: d.opt_f64("g"),
-        g_reference: d.opt_f64("g_reference.g"),
+        // `g_eval` is what newer runs write; older ones only `g_reference.g`.
+        g_reference: d.opt_f64("g_eval").or(d.opt_f64("g_reference.g")),
         latent_mean_var: d.f64("latent_scale.mean_var")?,
         active_dims: d.opt_i64("latent_scale.active_dims"),
         ez: d.f64("ez")?,

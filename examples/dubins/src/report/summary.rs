@@ -146,7 +146,7 @@ fn figures(models: &[ModelReport]) -> Vec<(String, Compare, Getter)> {
             Box::new(|m| m.run.as_ref().map(|r| r.recon_mse)),
         ),
         (
-            "g (trained with; vanilla: the reference)".into(),
+            "g, the margin on ‖J_u F‖² (run JSON)".into(),
             Compare::None,
             Box::new(|m| m.run.as_ref().and_then(|r| r.g.or(r.g_reference))),
         ),
@@ -166,7 +166,7 @@ fn figures(models: &[ModelReport]) -> Vec<(String, Compare, Getter)> {
             Box::new(|m| support(m).map(|s| s.expert.in_set)),
         ),
         (
-            "training time, s".into(),
+            "training time of the steps the run ran, s".into(),
             Compare::None,
             Box::new(|m| m.run.as_ref().and_then(|r| r.train_seconds)),
         ),
