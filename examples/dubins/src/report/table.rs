@@ -18,7 +18,13 @@ pub fn sig(x: f64) -> String {
     if !(1e-3..1e4).contains(&a) {
         return format!("{x:.2e}");
     }
-    let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
+    // The exponent after rounding to three digits, so that 0.9998 is
+    // `1.00`, not `1.000`.
+    let exponent: i32 = format!("{a:.2e}")
+        .split_once('e')
+        .and_then(|(_, e)| e.parse().ok())
+        .unwrap_or(0);
+    let decimals = (2 - exponent).max(0) as usize;
     format!("{x:.decimals$}")
 }
 
@@ -167,6 +173,8 @@ mod tests {
         assert_eq!(sig(2960204.0), "2.96e6");
         assert_eq!(sig(1.3577e-7), "1.36e-7");
         assert_eq!(sig(0.0), "0");
+        assert_eq!(sig(0.99981), "1.00");
+        assert_eq!(sig(0.0099996), "0.0100");
         assert_eq!(sig(f64::INFINITY), "inf");
         assert_eq!(sig(f64::NAN), "n/a");
         assert_eq!(short(0.0500), "0.05");
