@@ -51,6 +51,26 @@ pub(crate) struct Fitted {
     pub runner: Option<graph::MembersRunner>,
 }
 
+impl Fitted {
+    /// `stats` are the means and deviations of (z, u) and of z_pred.
+    pub fn new(din: usize, dz: usize, stats: [Vec<f32>; 4], members: Vec<Mlp>) -> Fitted {
+        let [x_mean, x_std, y_mean, y_std] = stats;
+        Fitted {
+            din,
+            dz,
+            x_mean,
+            x_std,
+            y_mean,
+            y_std,
+            members,
+            x: Vec::new(),
+            outs: Vec::new(),
+            scratch: Vec::new(),
+            runner: None,
+        }
+    }
+}
+
 /// Batches smaller than this are scored on the calling thread alone: a
 /// thread costs more to start than it would save.
 const ROWS_PER_THREAD: usize = 16;
@@ -187,19 +207,12 @@ impl Surrogate for Ensemble {
             )?);
         }
         ctx.progress(total, total, "trained");
-        self.fitted = Some(Fitted {
+        self.fitted = Some(Fitted::new(
             din,
             dz,
-            x_mean,
-            x_std,
-            y_mean,
-            y_std,
+            [x_mean, x_std, y_mean, y_std],
             members,
-            x: Vec::new(),
-            outs: Vec::new(),
-            scratch: Vec::new(),
-            runner: None,
-        });
+        ));
         Ok(())
     }
 

@@ -41,21 +41,9 @@ pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
         .map(|_| r.mlp())
         .collect::<Result<Vec<_>, _>>()
         .map_err(bad)?;
-    let [x_mean, x_std, y_mean, y_std]: [Vec<f32>; 4] = stats.try_into().expect("four vectors");
-    if !r.finished() || x_mean.len() != din || y_mean.len() != dz {
+    let stats: [Vec<f32>; 4] = stats.try_into().expect("four vectors");
+    if !r.finished() || stats[0].len() != din || stats[2].len() != dz {
         return Err(bad("trailing or inconsistent data"));
     }
-    Ok(Fitted {
-        din,
-        dz,
-        x_mean,
-        x_std,
-        y_mean,
-        y_std,
-        members,
-        x: Vec::new(),
-        outs: Vec::new(),
-        scratch: Vec::new(),
-        runner: None,
-    })
+    Ok(Fitted::new(din, dz, stats, members))
 }
