@@ -104,7 +104,8 @@ fn run_json(variant: &str, ez_sqnorm: f64) -> String {
         "variant": variant, "seed": 0,
         "g": if variant == "vanilla" { serde_json::Value::Null } else { 0.02.into() },
         "g_reference": {"g": 0.02},
-        "config": {"lam": if variant == "vanilla" { 0.0 } else { 0.4 }, "beta": 0.3, "steps": 100},
+        "config": {"lam": if variant == "vanilla" { 0.0 } else { 0.4 }, "beta": 0.3, "steps": 100,
+                   "support": "z", "g": null, "g_rule": "true", "g_mult": 1.0},
         "latent_scale": {"mean_var": 0.5, "active_dims": 4},
         "ez": ez_sqnorm / DZ as f64, "ez_sqnorm": ez_sqnorm,
         "recon_mse": 0.002, "recon_sse": 6.1,
@@ -337,6 +338,23 @@ fn the_report_matches_linear_models_worked_out_by_hand() {
         "{md}"
     );
     assert_eq!(json["summary"]["flags"].as_array().unwrap().len(), 2);
+
+    // The lever table: the regularized model against its vanilla twin.
+    assert!(
+        md.contains("## Each model against its vanilla twin"),
+        "{md}"
+    );
+    let row = table_line("`regularized`");
+    assert!(
+        row.contains("λ 0.4, β 0.3, support z, g 0.0200 = 1× true")
+            && row.contains("| `vanilla` ")
+            && row.contains("4.00×")
+            && row.contains("+20.0%"),
+        "{row}"
+    );
+    let row = table_line("`vanilla`");
+    assert!(row.contains("λ 0 ") && row.contains("| – "), "{row}");
+    assert_eq!(json["levers"][1]["twin"], "vanilla");
 }
 
 fn dubins(args: &[&str], cwd: &Path) -> Output {

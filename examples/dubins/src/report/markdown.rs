@@ -5,6 +5,7 @@
 use std::fmt::Write;
 
 use super::heatmap::Grid;
+use super::levers::LeverRow;
 use super::plot::ColorScale;
 use super::response::{Group, NearFar, Stats};
 use super::runs::Support;
@@ -61,7 +62,12 @@ fn seed_text(m: &ModelReport) -> String {
         .map_or_else(|| "seed ?".into(), |s| format!("seed {s}"))
 }
 
-pub fn document(ctx: &Context<'_>, models: &[ModelReport], summary: &Summary) -> String {
+pub fn document(
+    ctx: &Context<'_>,
+    models: &[ModelReport],
+    summary: &Summary,
+    levers: &[LeverRow],
+) -> String {
     let mut out = String::new();
     let c = ctx.config;
     let _ = writeln!(out, "# Dubins world models: control sensitivity\n");
@@ -96,6 +102,14 @@ pub fn document(ctx: &Context<'_>, models: &[ModelReport], summary: &Summary) ->
     );
     out.push_str(&summary.table().render());
     out.push('\n');
+    if !summary.one_seed.is_empty() {
+        let names: Vec<String> = summary.one_seed.iter().map(|v| format!("`{v}`")).collect();
+        let _ = writeln!(
+            out,
+            "Run with one seed, and so only in the next table: {}.\n",
+            names.join(", ")
+        );
+    }
     if let Some(l) = models.first().and_then(|m| m.measures.levels.first()) {
         if let (Some(n), Some(f)) = (l.near, l.far) {
             let _ = writeln!(
@@ -126,6 +140,20 @@ pub fn document(ctx: &Context<'_>, models: &[ModelReport], summary: &Summary) ->
         }
         out.push('\n');
     }
+    let _ = writeln!(
+        out,
+        "## Each model against its vanilla twin\n\n\
+         One row per model: the lever study. A model's vanilla twin is the λ = 0 run of the \
+         same seed with the same model settings, so that a lever that changes the model \
+         itself is compared with a vanilla model that has the same change; the settings list \
+         the regularizer's and each model setting that differs from the {} run of the seed. \
+         ‖J_u F‖² is the mean over the training pairs; E^F/E^O is over the near-obstacle test \
+         rows; the shares are of the high-support set ranked with the final model \
+         (base rates as above).\n",
+        summary.baseline
+    );
+    out.push_str(&super::levers::table(levers).render());
+    out.push('\n');
     if !summary.extra_runs.is_empty() {
         let _ = writeln!(
             out,
@@ -346,7 +374,12 @@ fn group_cells(g: Option<Group>) -> Vec<String> {
 }
 
 /// The same numbers as JSON (non-finite values as null).
-pub fn json(ctx: &Context<'_>, models: &[ModelReport], summary: &Summary) -> String {
+pub fn json(
+    ctx: &Context<'_>,
+    models: &[ModelReport],
+    summary: &Summary,
+    levers: &[LeverRow],
+) -> String {
     let c = ctx.config;
     let value = serde_json::json!({
         "data": c.data,
@@ -373,6 +406,7 @@ pub fn json(ctx: &Context<'_>, models: &[ModelReport], summary: &Summary) -> Str
             "color_scale": {"log": s.log, "lo": s.lo, "hi": s.hi},
         })).collect::<Vec<_>>(),
         "summary": summary,
+        "levers": levers,
     });
     let mut text = serde_json::to_string_pretty(&value).expect("JSON values always serialize");
     text.push('\n');

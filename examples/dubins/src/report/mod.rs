@@ -7,7 +7,8 @@
 //! - [`model`]: the bundle as encoder, dynamics and control Jacobian;
 //! - [`measure`]: what is measured with each model, with [`heatmap`]
 //!   (binning over position space) and [`response`] (E^F against E^O);
-//! - [`plot`]: the PNGs; [`summary`], [`table`], [`markdown`]: the report.
+//! - [`plot`]: the PNGs; [`summary`], [`levers`], [`table`], [`markdown`]:
+//!   the report.
 //!
 //! The library never prints: progress goes to a callback, and the outcome
 //! is returned for the caller to summarise.
@@ -16,6 +17,7 @@ pub mod bundles;
 pub mod data;
 mod error;
 pub mod heatmap;
+pub mod levers;
 pub mod markdown;
 pub mod measure;
 pub mod model;
@@ -319,14 +321,15 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
         scales: &scales,
     };
     let json_path = config.out.join("report.json");
-    let json = markdown::json(&context, &models, &summary);
+    let levers = levers::rows(&models, &config.baseline);
+    let json = markdown::json(&context, &models, &summary, &levers);
     write_atomic(&json_path, json.as_bytes())?;
     files.push(json_path);
     // Last, so that the report never links a figure that is not there yet.
     let report = config.out.join("report.md");
     write_atomic(
         &report,
-        markdown::document(&context, &models, &summary).as_bytes(),
+        markdown::document(&context, &models, &summary, &levers).as_bytes(),
     )?;
     files.push(report.clone());
     Ok(Outcome {

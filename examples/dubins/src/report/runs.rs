@@ -3,6 +3,7 @@
 //! reconstruction error (the bundle has no decoder), the margin g and the
 //! make-up of the high-support set.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -56,6 +57,8 @@ pub struct Run {
     pub beta: Option<f64>,
     pub steps: Option<i64>,
     pub train_seconds: Option<f64>,
+    /// The training settings (`config`) as written.
+    pub config: BTreeMap<String, Value>,
 }
 
 /// Python's `json.dump` writes `NaN` and `Infinity` (a lift over a zero
@@ -192,6 +195,11 @@ pub fn parse_run(path: &Path, text: &str) -> Result<Run> {
         beta: d.opt_f64("config.beta"),
         steps: d.opt_i64("config.steps"),
         train_seconds: d.opt_f64("train_seconds"),
+        config: d
+            .get("config")
+            .and_then(Value::as_object)
+            .map(|o| o.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
+            .unwrap_or_default(),
     })
 }
 
@@ -229,6 +237,7 @@ mod tests {
         assert!(r.support_last_refresh.is_none());
         assert_eq!(r.train_seconds, None);
         assert_eq!(r.lam, Some(0.4));
+        assert_eq!(r.config["steps"], serde_json::json!(10000));
         assert_eq!(
             nonfinite_to_null(r#"{"a": "NaN \"x\" Infinity", "b": NaN}"#),
             r#"{"a": "NaN \"x\" Infinity", "b": null}"#

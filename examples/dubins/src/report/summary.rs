@@ -44,6 +44,9 @@ pub struct Summary {
     /// Run JSON in the runs folder that no reported bundle belongs to
     /// (lever runs that were not exported), by variant and seed.
     pub extra_runs: Vec<Run>,
+    /// Variants left out of the table because they have one seed where
+    /// others have several.
+    pub one_seed: Vec<String>,
 }
 
 /// How much worse than the baseline's E_z a variant's may be before it is
@@ -200,6 +203,14 @@ pub fn summarize(models: &[ModelReport], baseline: &str, mut extra_runs: Vec<Run
         }
     }
     variants.sort_by_key(|v| variant_rank(v, baseline));
+    // Variants run with one seed (the levers) would widen the table past
+    // reading when others have several; the lever table has them.
+    let seeds_of = |v: &String| models.iter().filter(|m| &m.variant == v).count();
+    let most = variants.iter().map(seeds_of).max().unwrap_or(0);
+    let (variants, one_seed): (Vec<String>, Vec<String>) = variants
+        .iter()
+        .cloned()
+        .partition(|v| most < 2 || seeds_of(v) > 1 || v == baseline);
     let others: Vec<&String> = variants.iter().filter(|v| *v != baseline).collect();
     let partner = |m: &ModelReport| -> Option<&ModelReport> {
         let seed = m.seed?;
@@ -342,6 +353,7 @@ pub fn summarize(models: &[ModelReport], baseline: &str, mut extra_runs: Vec<Run
         flags,
         notes,
         extra_runs,
+        one_seed,
     }
 }
 
