@@ -3,10 +3,12 @@
 # sensitivity-regularized models for each seed, their evaluation JSON
 # (models/dubins/runs/), and the bundles: seed 0's are committed
 # (models/dubins/vanilla, models/dubins/regularized), the other seeds' go to
-# target/dubins/bundles/<variant>_seed<S>/. Then checks the committed bundles
-# with the oodtool CLI, and prints how long it all took.
+# target/dubins/bundles/<variant>_seed<S>/; then the lever study of
+# models/dubins/levers.sh (seed 0; lambda = 10 on the others). Then checks
+# the committed bundles with the oodtool CLI, and prints how long it all took.
 #
-#   models/dubins/regenerate.sh                  # seeds 0 1, the default steps
+#   models/dubins/regenerate.sh                  # seeds 0 1 and the lever study, the default steps
+#   LEVERS=0 models/dubins/regenerate.sh         # without the lever study (models/dubins/levers.sh)
 #   SEEDS=0 STEPS=400 models/dubins/regenerate.sh  # a quick smoke run (writes the same places)
 #
 # Extra arguments go to every train.py call. jax picks its device itself: the
@@ -42,6 +44,18 @@ for seed in $SEEDS; do
       2>&1 | grep --line-buffered -v "^WARNING\|Warning" | tee "$OUT/logs/${variant}_seed$seed.log"
   done
 done
+
+# The lever study (models/dubins/levers.sh): every lever on seed 0, and the
+# weight it singles out (lambda = 10) on the other seeds, from their warm-up checkpoints.
+if [ "${LEVERS:-1}" = 1 ]; then
+  for seed in $SEEDS; do
+    levers=lam10
+    [ "$seed" = 0 ] && levers=
+    echo "== the lever study, seed $seed: ${levers:-all} [$(elapsed)]"
+    # shellcheck disable=SC2086 # $levers is a list (empty: every lever)
+    SEED=$seed STEPS=$STEPS PY=$PY DUBINS_OUT=$OUT models/dubins/levers.sh $levers
+  done
+fi
 
 echo "== CLI checks of the committed bundles [$(elapsed)]"
 cargo build -q -p oodtool

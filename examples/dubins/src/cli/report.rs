@@ -28,7 +28,9 @@ pub enum Scale {
 /// Writes OUT/<label>_jacobian.png and OUT/<label>_response.png per bundle,
 /// OUT/report.md (a summary table over seeds per variant, each variant
 /// against the baseline seed by seed, flags for an E_z more than 10% worse
-/// than the baseline's, then a section per model) and OUT/report.json with
+/// than the baseline's; a table of every model against its vanilla twin,
+/// the lambda = 0 run of its seed with the same model settings, for the
+/// lever study; then a section per model) and OUT/report.json with
 /// the same numbers. Each file is written under a temporary name and
 /// renamed into place; OUT is created if missing.
 ///
@@ -50,8 +52,9 @@ pub struct ReportArgs {
     #[arg(long, value_name = "LABEL=DIR")]
     pub bundle: Vec<String>,
     /// Use every bundle at the standard places: models/dubins/<name>/
-    /// (seed 0, committed) and target/dubins/bundles/<name>/ (other seeds).
-    /// The default when no --bundle is given.
+    /// (seed 0, committed) and target/dubins/bundles/<name>/ (other seeds and
+    /// the lever runs of models/dubins/levers.sh). The default when no
+    /// --bundle is given.
     #[arg(long, conflicts_with = "bundle")]
     pub all: bool,
     /// The data set folder (train.npz and test.npz of `dubins generate`).
