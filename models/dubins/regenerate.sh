@@ -4,7 +4,7 @@
 # (models/dubins/runs/), and the bundles: seed 0's are committed
 # (models/dubins/vanilla, models/dubins/regularized), the other seeds' go to
 # target/dubins/bundles/<variant>_seed<S>/; then the lever study of
-# models/dubins/levers.sh (seed 0; lambda = 10 on the others). Then checks
+# models/dubins/levers.sh (seed 0; two of them on the others). Then checks
 # the committed bundles with the oodtool CLI, and prints how long it all took.
 #
 #   models/dubins/regenerate.sh                  # seeds 0 1 and the lever study, the default steps
@@ -46,10 +46,11 @@ for seed in $SEEDS; do
 done
 
 # The lever study (models/dubins/levers.sh): every lever on seed 0, and the
-# weight it singles out (lambda = 10) on the other seeds, from their warm-up checkpoints.
+# two settings it singles out (lambda = 10, support ranked in z and in (z, u))
+# on the other seeds, from their warm-up checkpoints.
 if [ "${LEVERS:-1}" = 1 ]; then
   for seed in $SEEDS; do
-    levers=lam10
+    levers="lam10 lam10_zu4"
     [ "$seed" = 0 ] && levers=
     echo "== the lever study, seed $seed: ${levers:-all} [$(elapsed)]"
     # shellcheck disable=SC2086 # $levers is a list (empty: every lever)
@@ -59,7 +60,7 @@ fi
 
 echo "== CLI checks of the committed bundles [$(elapsed)]"
 cargo build -q -p oodtool
-for variant in vanilla regularized; do
+for variant in vanilla regularized lam10_zu4; do
   b=models/dubins/$variant
   [ -f "$b/bundle.json" ] || continue
   target/debug/oodtool inspect "$b"

@@ -1,4 +1,5 @@
-//! The committed Dubins world models (models/dubins/{vanilla,regularized})
+//! The committed Dubins world models (models/dubins/{vanilla,regularized,
+//! lam10_zu4})
 //! load in oodtool, encode a freshly generated test split, and pass the
 //! JVP-against-finite-differences check.
 
@@ -81,4 +82,9 @@ fn the_vanilla_bundle_encodes_and_passes_the_jvp_check() {
 #[test]
 fn the_regularized_bundle_encodes_and_passes_the_jvp_check() {
     check("regularized");
+}
+
+#[test]
+fn the_support_specific_regularized_bundle_encodes_and_passes_the_jvp_check() {
+    check("lam10_zu4");
 }

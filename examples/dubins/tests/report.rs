@@ -407,6 +407,13 @@ fn bad_input_is_refused_with_exit_code_2_naming_the_file() {
         &go(&["--data", data, "--bundle", "a/b=x"]),
         &["label `a/b`"],
     );
+    let copy = format!("copy={}", f.vanilla.display());
+    refused(
+        &go(&[
+            "--data", data, "--bundle", &bundle, "--bundle", &copy, "--runs", runs,
+        ]),
+        &["`vanilla`", "`copy`", "both vanilla seed 0"],
+    );
     refused(
         &go(&["--data", data, "--bundle", &bundle, "--runs", "noruns"]),
         &["noruns", "--no-runs"],

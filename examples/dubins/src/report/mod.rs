@@ -234,6 +234,24 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
             .transpose()?;
         opened.push((spec, model, variant, seed, run));
     }
+    // Two bundles of one variant and seed (a copy left at both standard
+    // places, say) would count that seed twice in the summary.
+    for (i, (spec, _, variant, seed, _)) in opened.iter().enumerate() {
+        if let Some((other, ..)) = opened[..i]
+            .iter()
+            .find(|(_, _, v, s, _)| seed.is_some() && v == variant && s == seed)
+        {
+            return Err(ReportError::Config(format!(
+                "bundles `{}` ({}) and `{}` ({}) are both {variant} seed {}; report on one of them \
+                 (--bundle)",
+                other.label,
+                other.dir.display(),
+                spec.label,
+                spec.dir.display(),
+                seed.unwrap_or_default()
+            )));
+        }
+    }
     let mut models = Vec::new();
     for (spec, mut model, variant, seed, run) in opened {
         let mut say = |m: &str| progress(&format!("{}: {m}", spec.label));
