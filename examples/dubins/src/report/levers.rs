@@ -7,7 +7,9 @@
 use serde::Serialize;
 use serde_json::Value;
 
+use super::response::{nearest_level, REFERENCE_DU};
 use super::runs::Run;
+use super::summary::baseline_model;
 use super::table::{percent, short, sig, Table};
 use super::ModelReport;
 
@@ -36,10 +38,6 @@ const BOOKKEEPING_KEYS: &[&str] = &[
     "ckpt_dir",
     "log_every",
 ];
-
-/// The perturbation level the table reports E^F/E^O at: the one g is
-/// measured at by default.
-const RESPONSE_DU: f64 = 0.25;
 
 fn model_settings(run: &Run) -> impl Iterator<Item = (&String, &Value)> {
     run.config.iter().filter(|(k, _)| {
@@ -126,19 +124,6 @@ pub struct LeverRow {
     pub twin_ez: Option<f64>,
 }
 
-fn response_level(m: &ModelReport) -> Option<usize> {
-    m.measures
-        .levels
-        .iter()
-        .enumerate()
-        .min_by(|a, b| {
-            (a.1.du - RESPONSE_DU)
-                .abs()
-                .total_cmp(&(b.1.du - RESPONSE_DU).abs())
-        })
-        .map(|(k, _)| k)
-}
-
 fn response_near(m: &ModelReport, level: Option<usize>) -> Option<f64> {
     m.measures.levels.get(level?)?.near.map(|g| g.ratio())
 }
@@ -150,11 +135,8 @@ pub fn rows(models: &[ModelReport], baseline: &str) -> Vec<LeverRow> {
         .iter()
         .map(|m| {
             let t = twin(m, models);
-            let level = response_level(m);
-            let reference = models
-                .iter()
-                .find(|b| b.variant == baseline && b.seed == m.seed)
-                .and_then(|b| b.run.as_ref());
+            let level = nearest_level(&m.measures.levels, REFERENCE_DU);
+            let reference = baseline_model(models, baseline, m).and_then(|b| b.run.as_ref());
             let support = m.run.as_ref().and_then(|r| r.support_final.as_ref());
             LeverRow {
                 label: m.label.clone(),

@@ -299,13 +299,8 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
             scale: *scale,
             unsafe_radius: UNSAFE_RADIUS,
             near_radius,
-        })
-        .map_err(|message| ReportError::Plot {
-            path: path.clone(),
-            message,
-        })?;
-        write_atomic(&path, &png)?;
-        files.push(path);
+        });
+        files.push(save_png(path, png)?);
 
         let rows = |near: bool| {
             let l = m.measures.levels.first();
@@ -322,13 +317,8 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
         let png = plot::response_png(&plot::ResponsePlot {
             title: &title,
             levels: &m.measures.levels,
-        })
-        .map_err(|message| ReportError::Plot {
-            path: path.clone(),
-            message,
-        })?;
-        write_atomic(&path, &png)?;
-        files.push(path);
+        });
+        files.push(save_png(path, png)?);
     }
     let context = markdown::Context {
         config,
@@ -412,6 +402,17 @@ fn color_scales(models: &[ModelReport], config: &Config) -> Vec<ColorScale> {
             }
         })
         .collect()
+}
+
+/// Writes a drawn PNG to `path`, which it returns; a drawing that failed is
+/// an error naming the file.
+fn save_png(path: PathBuf, png: std::result::Result<Vec<u8>, String>) -> Result<PathBuf> {
+    let png = png.map_err(|message| ReportError::Plot {
+        path: path.clone(),
+        message,
+    })?;
+    write_atomic(&path, &png)?;
+    Ok(path)
 }
 
 /// Writes `bytes` beside `path` and renames it into place, so that a reader

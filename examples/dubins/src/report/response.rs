@@ -112,6 +112,19 @@ pub struct Level {
     pub far: Option<Group>,
 }
 
+/// The perturbation level g is measured at by default (`train.py --g-du`):
+/// the tables report the response there.
+pub const REFERENCE_DU: f64 = 0.25;
+
+/// The index of the level whose |du| is nearest `du`.
+pub fn nearest_level(levels: &[Level], du: f64) -> Option<usize> {
+    levels
+        .iter()
+        .enumerate()
+        .min_by(|a, b| (a.1.du - du).abs().total_cmp(&(b.1.du - du).abs()))
+        .map(|(k, _)| k)
+}
+
 /// `||a_i - b_i||^2` per row of two `[n, dz]` arrays.
 pub fn squared_distances(a: &[f32], b: &[f32], dz: usize) -> Vec<f64> {
     assert_eq!(a.len(), b.len(), "arrays of one shape");

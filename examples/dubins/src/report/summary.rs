@@ -4,6 +4,7 @@
 
 use serde::Serialize;
 
+use super::response::{nearest_level, REFERENCE_DU};
 use super::runs::Run;
 use super::table::{percent, short, sig, spread_cell, Table};
 use super::ModelReport;
@@ -121,11 +122,8 @@ fn figures(models: &[ModelReport]) -> Vec<(String, Compare, Getter)> {
         ));
     }
     // The far field at the level nearest the one g is measured at.
-    if let Some((k, l)) = levels
-        .iter()
-        .enumerate()
-        .min_by(|a, b| (a.1.du - 0.25).abs().total_cmp(&(b.1.du - 0.25).abs()))
-    {
+    if let Some(k) = nearest_level(&levels, REFERENCE_DU) {
+        let l = &levels[k];
         f.push((
             format!("E^F/E^O far field, |du| = {} rad/s", short(l.du)),
             Compare::Ratio,
@@ -212,12 +210,7 @@ pub fn summarize(models: &[ModelReport], baseline: &str, mut extra_runs: Vec<Run
         .cloned()
         .partition(|v| most < 2 || seeds_of(v) > 1 || v == baseline);
     let others: Vec<&String> = variants.iter().filter(|v| *v != baseline).collect();
-    let partner = |m: &ModelReport| -> Option<&ModelReport> {
-        let seed = m.seed?;
-        models
-            .iter()
-            .find(|b| b.variant == baseline && b.seed == Some(seed))
-    };
+    let partner = |m: &ModelReport| baseline_model(models, baseline, m);
 
     let rows = figures(models)
         .into_iter()
@@ -355,6 +348,19 @@ pub fn summarize(models: &[ModelReport], baseline: &str, mut extra_runs: Vec<Run
         extra_runs,
         one_seed,
     }
+}
+
+/// The model of the baseline variant with `m`'s seed (`m` itself when it is
+/// one).
+pub fn baseline_model<'a>(
+    models: &'a [ModelReport],
+    baseline: &str,
+    m: &ModelReport,
+) -> Option<&'a ModelReport> {
+    let seed = m.seed?;
+    models
+        .iter()
+        .find(|b| b.variant == baseline && b.seed == Some(seed))
 }
 
 /// The baseline's run of `seed`: a reported model's, else one of the
