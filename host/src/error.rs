@@ -38,6 +38,10 @@ pub enum Error {
     #[error("{0}")]
     Internal(String),
 
+    /// A filter was asked for an alpha its detector was not calibrated at.
+    #[error("alpha {alpha} is not calibrated: this detector is calibrated at {}; run `oodtool calibrate` with --alpha {alpha} to add it", list(calibrated))]
+    AlphaNotCalibrated { alpha: f64, calibrated: Vec<f64> },
+
     /// ONNX Runtime is missing, of the wrong version, or failed to start.
     #[error("{0}")]
     Runtime(String),
@@ -68,7 +72,10 @@ impl Error {
 
     pub fn is_user_error(&self) -> bool {
         match self {
-            Error::Input { .. } | Error::Usage(_) | Error::PluginNotFound { .. } => true,
+            Error::Input { .. }
+            | Error::Usage(_)
+            | Error::PluginNotFound { .. }
+            | Error::AlphaNotCalibrated { .. } => true,
             Error::Plugin { source, .. } => {
                 matches!(source.kind, ErrorKind::Config | ErrorKind::Data)
             }
@@ -84,4 +91,9 @@ impl Error {
             1
         }
     }
+}
+
+fn list(alphas: &[f64]) -> String {
+    let parts: Vec<String> = alphas.iter().map(f64::to_string).collect();
+    parts.join(", ")
 }

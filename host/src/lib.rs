@@ -4,8 +4,10 @@
 //! detectors on latent transitions, calibrates their thresholds by inductive
 //! conformal prediction (ICP), and scores new transitions, failing closed.
 //!
-//! The `oodtool` binary is a thin layer over this library; a planner embeds
-//! the same [`Detector`] API.
+//! A planner links this library and calls a [`Filter`] every control step;
+//! the `oodtool` binary (the `oodtool-cli` crate beside it) is a thin layer
+//! over the same library. The library never prints and carries no
+//! command-line dependencies.
 
 // A library never prints: output is the binary's business.
 #![deny(clippy::print_stdout, clippy::print_stderr)]
@@ -17,6 +19,7 @@ pub mod discovery;
 mod error;
 pub mod eval;
 pub(crate) mod fileio;
+pub mod filter;
 pub mod fit;
 pub mod metrics;
 pub mod npz;
@@ -34,7 +37,13 @@ pub use data::TransitionSet;
 pub use detector::Detector;
 pub use discovery::{DiscoveryOptions, Registry};
 pub use error::{Error, Result};
+pub use filter::{Candidates, Decision, Filter, FilterOptions};
 pub use progress::{NoReport, Report};
+
+/// The embedding guide's examples compile as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../EMBEDDING.md")]
+pub struct EmbeddingGuide;
 
 /// Names of the surrogates this project ships as plugins.
 pub const BUILTIN_SURROGATES: &[&str] = &["knn", "fm", "ensemble"];

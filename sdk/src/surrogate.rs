@@ -34,6 +34,12 @@ pub trait Surrogate: Sized + Send + 'static {
         -> Result<(), PluginError>;
 
     /// Writes one score per query into `out` (`out.len() == queries.len()`).
+    ///
+    /// The host never calls `score` on one instance from two threads at
+    /// once: a filter shared by a planner's threads serves each instance
+    /// behind a lock, so a plugin may keep scratch buffers and lazily
+    /// started sessions in `self`. A score must not depend on the other
+    /// queries of its batch.
     fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError>;
 
     /// The fitted state as bytes; `load` on a fresh instance with the same

@@ -206,3 +206,86 @@ impl Set {
         }
     }
 }
+
+/// A committed world-model fixture under `models/fixtures`.
+pub fn model_fixture(name: &str) -> PathBuf {
+    workspace_root().join("models").join("fixtures").join(name)
+}
+
+/// The fixture's `obs.npz` encoded by the library (as `oodtool encode`
+/// does), with each transition's episode.
+pub fn encoded_fixture(name: &str) -> (Set, Vec<i64>) {
+    let dir = model_fixture(name);
+    let mut bundle =
+        oodtool::world_model::Bundle::open(&dir, oodtool::world_model::BundleOptions::default())
+            .expect("open the fixture bundle");
+    let (enc, _) = oodtool::world_model::encode::encode_observations(
+        &mut bundle,
+        &dir.join("obs.npz"),
+        &oodtool::NoReport,
+    )
+    .expect("encode the fixture's observations");
+    let set = Set {
+        n: enc.rows.len(),
+        dz: bundle.dz(),
+        du: bundle.du(),
+        z: enc.z,
+        u: enc.u,
+        z_pred: enc.z_pred,
+    };
+    (set, enc.episode)
+}
+
+/// Splits a set by episode: every fourth episode to calibration, the rest to training.
+pub fn split_by_episode(set: &Set, episode: &[i64]) -> (Set, Set) {
+    let (cal, train): (Vec<usize>, Vec<usize>) = (0..set.n).partition(|&i| episode[i] % 4 == 0);
+    (set.rows(&train), set.rows(&cal))
+}
+
+/// A filter fitted in memory on the fixture's encoded observations.
+pub fn fitted_filter(
+    bundle: &str,
+    plugin: &str,
+    config: &str,
+    dirs: &[&Path],
+    alphas: &[f64],
+) -> oodtool::Filter {
+    let (set, episode) = encoded_fixture(bundle);
+    let (train, cal) = split_by_episode(&set, &episode);
+    fitted_filter_on(bundle, plugin, config, dirs, alphas, &train, &cal)
+}
+
+pub fn fitted_filter_on(
+    bundle: &str,
+    plugin: &str,
+    config: &str,
+    dirs: &[&Path],
+    alphas: &[f64],
+    train: &Set,
+    cal: &Set,
+) -> oodtool::Filter {
+    let registry = registry_in(dirs);
+    let lib = registry.get(plugin).expect("plugin found");
+    let model = oodtool::world_model::Bundle::open(
+        &model_fixture(bundle),
+        oodtool::world_model::BundleOptions::default(),
+    )
+    .expect("open the fixture bundle");
+    let alphas: Vec<oodtool::Alpha> = alphas
+        .iter()
+        .map(|&a| oodtool::Alpha::new(a).unwrap())
+        .collect();
+    oodtool::Filter::fit(
+        model,
+        lib,
+        oodtool::filter::FitSpec {
+            config,
+            seed: 0,
+            train: train.view(),
+            calibration: cal.view(),
+            alphas: &alphas,
+        },
+        &oodtool::FilterOptions::with_plugin_dirs(dirs.iter().map(|d| d.to_path_buf())),
+    )
+    .expect("fit the filter in memory")
+}

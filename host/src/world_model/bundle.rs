@@ -69,8 +69,11 @@ fn session(dir: &Path, file: &str, opts: BundleOptions) -> Result<Session> {
     }
     let env = environment()?;
     let builder = Session::builder(env).map_err(|e| Error::Runtime(e.to_string()))?;
+    // No pool left spinning between a planner's control steps.
     let mut builder = builder
         .with_intra_threads(opts.intra_threads.max(1))
+        .map_err(|e| Error::Runtime(e.to_string()))?
+        .with_intra_op_spinning(false)
         .map_err(|e| Error::Runtime(e.to_string()))?;
     builder
         .commit_from_file(&path)

@@ -61,6 +61,27 @@ pub struct Control {
     pub dim: usize,
     pub low: Vec<f32>,
     pub high: Vec<f32>,
+    /// A discrete control space (a quadruped's commands, a gripper's open
+    /// and close): the controls the robot can execute, each of `dim` values
+    /// within the bounds. The filter's `Candidates::Discrete` enumerates them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub discrete: Option<Vec<Vec<f32>>>,
+}
+
+impl Control {
+    /// The discrete set flattened row-major [K, dim], if declared.
+    pub fn discrete_flat(&self) -> Option<Vec<f32>> {
+        self.discrete
+            .as_ref()
+            .map(|set| set.iter().flatten().copied().collect())
+    }
+
+    /// Whether `u` (one control) lies within the bounds.
+    pub fn in_bounds(&self, u: &[f32]) -> bool {
+        u.iter()
+            .zip(self.low.iter().zip(&self.high))
+            .all(|(v, (lo, hi))| *v >= *lo && *v <= *hi)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -189,6 +210,28 @@ impl Manifest {
                 "`control`: dimension {i} has low {} >= high {}",
                 c.low[i], c.high[i]
             ));
+        }
+        if let Some(set) = &c.discrete {
+            if set.is_empty() {
+                return Err(
+                    "`control.discrete` is empty; leave it out for a continuous control space"
+                        .into(),
+                );
+            }
+            for (k, u) in set.iter().enumerate() {
+                if u.len() != c.dim {
+                    return Err(format!(
+                        "`control.discrete[{k}]` has {} values; the control has dim {}",
+                        u.len(),
+                        c.dim
+                    ));
+                }
+                if !c.in_bounds(u) {
+                    return Err(format!(
+                        "`control.discrete[{k}]` = {u:?} lies outside the control bounds"
+                    ));
+                }
+            }
         }
         let parts: Vec<&str> = self.latent.iter().map(|p| p.name.as_str()).collect();
         let check_parts = |what: &str, map: &BTreeMap<String, String>| {

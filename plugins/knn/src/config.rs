@@ -1,6 +1,9 @@
 use oodtool_sdk::{ConfigKey, PluginError};
 use serde::{Deserialize, Serialize};
 
+/// The most OpenMP threads a search may ask for.
+pub const MAX_THREADS: usize = 256;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum IndexKind {
@@ -21,6 +24,10 @@ pub struct KnnConfig {
     /// Query i is reference transition i (scoring the training set itself):
     /// leave it out of its own neighbours.
     pub exclude_self: bool,
+    /// Threads FAISS searches with, set before each search: OpenMP's (for
+    /// the calling thread) and OpenBLAS's (process-wide); 0 leaves their
+    /// defaults (one per core).
+    pub threads: usize,
 }
 
 impl Default for KnnConfig {
@@ -31,6 +38,7 @@ impl Default for KnnConfig {
             nlist: 0,
             nprobe: 16,
             exclude_self: false,
+            threads: 0,
         }
     }
 }
@@ -44,6 +52,12 @@ impl KnnConfig {
             return Err(PluginError::config(
                 "k",
                 "must be at most 2048 (FAISS limit)",
+            ));
+        }
+        if self.threads > MAX_THREADS {
+            return Err(PluginError::config(
+                "threads",
+                format!("must be at most {MAX_THREADS}"),
             ));
         }
         if self.nprobe == 0 {
@@ -73,6 +87,12 @@ impl KnnConfig {
                 "boolean",
                 "false",
                 "queries are the reference set itself: leave each one out of its own neighbours",
+            ),
+            ConfigKey::new(
+                "threads",
+                "integer",
+                "0",
+                "OpenMP and OpenBLAS threads per FAISS search (0: their defaults, one per core)",
             ),
         ]
     }

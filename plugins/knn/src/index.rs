@@ -9,6 +9,27 @@ pub enum KnnIndex {
     Ivf(IVFFlatIndexImpl),
 }
 
+extern "C" {
+    // libgomp and OpenBLAS, which the static FAISS build links.
+    fn omp_set_num_threads(n: std::os::raw::c_int);
+    fn openblas_set_num_threads(n: std::os::raw::c_int);
+}
+
+/// FAISS searches fewer than 20 queries in OpenMP loops, and more through
+/// BLAS. OpenMP's count is per calling thread; OpenBLAS's is global, and
+/// its pool, once woken, spins for a while after each call, which one
+/// thread avoids altogether.
+fn set_threads(threads: usize) {
+    if threads > 0 {
+        let n = threads as std::os::raw::c_int;
+        // SAFETY: each sets an integer in the library's thread settings.
+        unsafe {
+            omp_set_num_threads(n);
+            openblas_set_num_threads(n);
+        }
+    }
+}
+
 fn faiss_err(e: faiss::error::Error) -> PluginError {
     PluginError::fit(format!("FAISS: {e}"))
 }
@@ -57,9 +78,11 @@ impl KnnIndex {
         &mut self,
         queries: &[f32],
         k: usize,
+        threads: usize,
         out: &mut Vec<f32>,
         labels: &mut Vec<i64>,
     ) -> Result<(), PluginError> {
+        set_threads(threads);
         let result = match self {
             KnnIndex::Flat(i) => i.search(queries, k),
             KnnIndex::Ivf(i) => i.search(queries, k),

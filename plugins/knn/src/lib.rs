@@ -98,7 +98,8 @@ impl Surrogate for KnnSurrogate {
     }
 
     fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError> {
-        let (k, exclude_self) = (self.config.k, self.config.exclude_self);
+        let (k, exclude_self, threads) =
+            (self.config.k, self.config.exclude_self, self.config.threads);
         let fitted = self.fitted()?;
         if queries.dz() != fitted.dz {
             return Err(PluginError::data(format!(
@@ -108,9 +109,13 @@ impl Surrogate for KnnSurrogate {
             )));
         }
         if !exclude_self {
-            fitted
-                .index
-                .search(queries.z_pred(), k, &mut fitted.scratch, &mut fitted.labels)?;
+            fitted.index.search(
+                queries.z_pred(),
+                k,
+                threads,
+                &mut fitted.scratch,
+                &mut fitted.labels,
+            )?;
             for (i, slot) in out.iter_mut().enumerate() {
                 *slot = mean_distance_skipping(&fitted.scratch[i * k..(i + 1) * k], usize::MAX);
             }
@@ -124,9 +129,13 @@ impl Surrogate for KnnSurrogate {
             )));
         }
         let w = k + 1;
-        fitted
-            .index
-            .search(queries.z_pred(), w, &mut fitted.scratch, &mut fitted.labels)?;
+        fitted.index.search(
+            queries.z_pred(),
+            w,
+            threads,
+            &mut fitted.scratch,
+            &mut fitted.labels,
+        )?;
         for (i, slot) in out.iter_mut().enumerate() {
             let (d, l) = (
                 &fitted.scratch[i * w..(i + 1) * w],

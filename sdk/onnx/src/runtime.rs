@@ -87,7 +87,12 @@ fn start() -> Result<Environment, String> {
 /// thread count to ONNX Runtime (one per physical core).
 pub fn session_from_bytes(model: &[u8], threads: usize) -> Result<Session, Error> {
     let env = environment()?;
-    let mut builder = Session::builder(env).map_err(|e| Error::Runtime(e.to_string()))?;
+    // A pool left spinning between a planner's 10 Hz steps would burn a
+    // core; the few microseconds spinning saves do not matter there.
+    let mut builder = Session::builder(env)
+        .map_err(|e| Error::Runtime(e.to_string()))?
+        .with_intra_op_spinning(false)
+        .map_err(|e| Error::Runtime(e.to_string()))?;
     if threads > 0 {
         builder = builder
             .with_intra_threads(threads)

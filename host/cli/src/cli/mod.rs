@@ -1,6 +1,7 @@
 mod calibrate;
 mod encode;
 mod eval;
+mod filter;
 mod fit;
 mod inspect;
 mod plugins;
@@ -20,7 +21,8 @@ use oodtool::{DiscoveryOptions, Registry};
 ///
 /// Typical session: `oodtool split` a data set by episode, `oodtool fit` a
 /// surrogate on the training part, `oodtool calibrate` its threshold on the
-/// calibration part, then `oodtool score` or `oodtool eval` new transitions.
+/// calibration part, then `oodtool score` or `oodtool eval` new transitions, and `oodtool filter`
+/// to replay logged episodes through the safety filter.
 ///
 /// Exit codes: 0 success, 2 bad usage or bad input, 1 internal failure.
 #[derive(Debug, Parser)]
@@ -78,6 +80,7 @@ pub enum Command {
     Calibrate(calibrate::CalibrateArgs),
     Score(score::ScoreArgs),
     Eval(eval::EvalArgs),
+    Filter(filter::FilterArgs),
     Split(split::SplitArgs),
     Inspect(inspect::InspectArgs),
     Encode(encode::EncodeArgs),
@@ -92,6 +95,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Calibrate(a) => calibrate::run(a, &cli.plugins),
         Command::Score(a) => score::run(a, &cli.plugins),
         Command::Eval(a) => eval::run(a, &cli.plugins),
+        Command::Filter(a) => filter::run(a, &cli.plugins),
         Command::Split(a) => split::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Encode(a) => encode::run(a),

@@ -1,0 +1,129 @@
+//! The in-memory path to a filter: demonstrations from the Dubins generator,
+//! encoded by the world model into latent transitions, and a kNN detector
+//! fitted on one part of the episodes and calibrated on the rest.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use oodtool::filter::FitSpec;
+use oodtool::world_model::bundle::ObsData;
+use oodtool::world_model::Bundle;
+use oodtool::{Alpha, DiscoveryOptions, Filter, FilterOptions, Registry};
+use oodtool_dubins::dataset::{generate_episodes, Episode};
+use oodtool_dubins::render::Renderer;
+use oodtool_dubins::GenerateConfig;
+use oodtool_sdk::Transitions;
+
+/// Latent transitions (z, u, F(z, u)), row-major.
+#[derive(Default)]
+pub struct Latents {
+    pub n: usize,
+    z: Vec<f32>,
+    u: Vec<f32>,
+    z_pred: Vec<f32>,
+}
+
+impl Latents {
+    fn view(&self, dz: usize, du: usize) -> Result<Transitions<'_>> {
+        Ok(Transitions::new(
+            self.n,
+            dz,
+            du,
+            &self.z,
+            &self.u,
+            &self.z_pred,
+        )?)
+    }
+}
+
+/// Encodes every step of the episodes and predicts its successor with the
+/// bundle's dynamics: the detector scores predicted successors, so it must
+/// learn from the model's own predictions, not from the next frames.
+pub fn encode(bundle: &mut Bundle, renderer: &Renderer, episodes: &[Episode]) -> Result<Latents> {
+    if bundle.is_recurrent() {
+        bail!(
+            "{} has a recurrent encoder; this example encodes each episode in one batch, which needs a Markov encoder",
+            bundle.dir.display()
+        );
+    }
+    let mut out = Latents::default();
+    let frame_len = renderer.frame_len();
+    for episode in episodes {
+        let n = episode.len();
+        // `states` holds one more state than `controls`: the last successor,
+        // which no transition starts from.
+        let mut frames = vec![0u8; n * frame_len];
+        for (state, frame) in episode
+            .states
+            .iter()
+            .zip(frames.chunks_exact_mut(frame_len))
+        {
+            renderer.render_into(state, frame);
+        }
+        let u: Vec<f32> = episode.controls.iter().map(|&u| u as f32).collect();
+        let z = bundle.encode(n, &[ObsData::U8(&frames)], None)?;
+        let z_pred = bundle.predict(n, &z, &u)?;
+        out.n += n;
+        out.z.extend(z);
+        out.u.extend(u);
+        out.z_pred.extend(z_pred);
+    }
+    Ok(out)
+}
+
+/// Generates `episodes` demonstrations, fits a kNN detector on the first
+/// 80 % of them and calibrates it at `alpha` on the remaining 20 %.
+pub fn fit_filter(
+    mut bundle: Bundle,
+    renderer: &Renderer,
+    plugin_dir: &Path,
+    episodes: usize,
+    seed: u64,
+    alpha: Alpha,
+    options: &FilterOptions,
+) -> Result<Filter> {
+    // Only the given folder: a planner should know exactly which plugin
+    // binary it runs. Looked up first, so a missing plugin fails at once.
+    let registry = Registry::discover(&DiscoveryOptions {
+        plugin_dirs: vec![plugin_dir.to_owned()],
+        env_path: Some(String::new()),
+        skip_user_dir: true,
+        skip_exe_dir: true,
+        allow_world_writable: false,
+    });
+    let knn = registry.get("knn").with_context(|| {
+        format!(
+            "looking for the kNN plugin in {} (build it with `cargo build --workspace`, or pass --plugin-dir)",
+            plugin_dir.display()
+        )
+    })?;
+    let config = GenerateConfig {
+        seed,
+        episodes,
+        render: renderer.config(),
+        ..GenerateConfig::default()
+    };
+    let demos = generate_episodes(&config)?.episodes;
+    // Episodes are drawn independently, so cutting the list splits by
+    // episode: no calibration step has a near-duplicate neighbour in the
+    // training set, which would make tau too small.
+    let cut = demos.len() * 4 / 5;
+    let train = encode(&mut bundle, renderer, &demos[..cut])?;
+    let calibration = encode(&mut bundle, renderer, &demos[cut..])?;
+    println!(
+        "demonstrations: {} episodes -> {} training, {} calibration transitions",
+        demos.len(),
+        train.n,
+        calibration.n
+    );
+
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let spec = FitSpec {
+        config: "{}",
+        seed,
+        train: train.view(dz, du)?,
+        calibration: calibration.view(dz, du)?,
+        alphas: &[alpha],
+    };
+    Ok(Filter::fit(bundle, knn, spec, options)?)
+}

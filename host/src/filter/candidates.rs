@@ -1,0 +1,124 @@
+//! Candidate controls: an explicit set, seeded uniform samples within the
+//! bundle's bounds, or the bundle's declared discrete set.
+
+use std::borrow::Cow;
+
+use rand::{rngs::StdRng, Rng, SeedableRng};
+
+use crate::world_model::manifest::Control;
+use crate::{Error, Result};
+
+/// Which controls a verb scores besides the reference.
+#[derive(Debug, Clone, Copy)]
+pub enum Candidates<'a> {
+    /// Row-major [K, Du]; in `filter_batch`, one set shared by every state.
+    Explicit(&'a [f32]),
+    /// K controls drawn uniformly within the bundle's bounds. The draw
+    /// depends only on `(seed, state index)` (index 0 for the single-state
+    /// verbs), never on shared generator state, so a call is reproducible
+    /// and threads cannot disturb each other's candidates.
+    Uniform { k: usize, seed: u64 },
+    /// Every control of the manifest's `control.discrete` set, in order.
+    Discrete,
+}
+
+/// SplitMix64's finalizer: nearby (seed, index) pairs give unrelated streams.
+fn mix(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
+}
+
+/// The seed of state `index`'s candidates in a call seeded with `seed`.
+pub fn stream_seed(seed: u64, index: usize) -> u64 {
+    mix(seed ^ mix(index as u64))
+}
+
+/// K controls uniform in `[low, high)`, row-major [K, Du].
+pub fn uniform(control: &Control, k: usize, seed: u64, index: usize) -> Vec<f32> {
+    let mut rng = StdRng::seed_from_u64(stream_seed(seed, index));
+    let mut out = Vec::with_capacity(k * control.dim);
+    for _ in 0..k {
+        for (lo, hi) in control.low.iter().zip(&control.high) {
+            out.push(lo + (hi - lo) * rng.gen::<f32>());
+        }
+    }
+    out
+}
+
+impl Candidates<'_> {
+    /// The candidate controls for state `index`, row-major [K, Du].
+    pub(crate) fn controls(&self, control: &Control, index: usize) -> Result<Cow<'_, [f32]>> {
+        let du = control.dim;
+        match *self {
+            Candidates::Explicit(set) => {
+                if set.len() % du != 0 {
+                    return Err(Error::Usage(format!(
+                        "the candidate set holds {} values, not a whole number of controls of Du = {du}",
+                        set.len()
+                    )));
+                }
+                Ok(Cow::Borrowed(set))
+            }
+            Candidates::Uniform { k, seed } => {
+                if control.discrete.is_some() {
+                    return Err(Error::Usage(
+                        "the bundle declares a discrete control space: use Candidates::Discrete, not uniform samples".into(),
+                    ));
+                }
+                Ok(Cow::Owned(uniform(control, k, seed, index)))
+            }
+            Candidates::Discrete => control.discrete_flat().map(Cow::Owned).ok_or_else(|| {
+                Error::Usage(
+                    "the bundle declares no discrete control set (`control.discrete` in bundle.json)"
+                        .into(),
+                )
+            }),
+        }
+    }
+
+    /// Whether every state gets the same candidates.
+    pub(crate) fn shared(&self) -> bool {
+        !matches!(self, Candidates::Uniform { .. })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn control() -> Control {
+        Control {
+            dim: 2,
+            low: vec![-1.0, 0.0],
+            high: vec![1.0, 5.0],
+            discrete: None,
+        }
+    }
+
+    #[test]
+    fn uniform_samples_lie_in_bounds_and_depend_only_on_seed_and_index() {
+        let c = control();
+        let a = uniform(&c, 100, 7, 3);
+        assert_eq!(a.len(), 200);
+        assert!(a.chunks(2).all(|u| c.in_bounds(u)));
+        assert_eq!(a, uniform(&c, 100, 7, 3));
+        assert_ne!(a, uniform(&c, 100, 7, 4));
+        assert_ne!(a, uniform(&c, 100, 8, 3));
+    }
+
+    #[test]
+    fn explicit_sets_must_hold_whole_controls() {
+        let c = control();
+        assert!(Candidates::Explicit(&[0.0; 3]).controls(&c, 0).is_err());
+        assert_eq!(
+            Candidates::Explicit(&[0.0; 4])
+                .controls(&c, 0)
+                .unwrap()
+                .len(),
+            4
+        );
+        assert!(Candidates::Discrete.controls(&c, 0).is_err());
+    }
+}

@@ -1,0 +1,123 @@
+//! A filter built from arrays in memory, with no files: fit the surrogate
+//! on training transitions and calibrate it on a disjoint set, for training
+//! loops and tests.
+
+use ndarray::ArrayView2;
+use oodtool_sdk::{NoProgress, PluginLibrary, Transitions};
+
+use super::{apply_threads, Filter, FilterOptions};
+use crate::calibration::{Alpha, Calibration};
+use crate::progress::NoReport;
+use crate::scoring::score_all;
+use crate::world_model::Bundle;
+use crate::{Error, Result};
+
+/// What [`Filter::fit`] needs besides the bundle and the plugin.
+#[derive(Debug, Clone, Copy)]
+pub struct FitSpec<'a> {
+    /// The plugin's config, a JSON object (`{}` for its defaults).
+    pub config: &'a str,
+    pub seed: u64,
+    /// Latent transitions of the bundle's training split.
+    pub train: Transitions<'a>,
+    /// A split disjoint from `train` (whole episodes), for the threshold.
+    pub calibration: Transitions<'a>,
+    pub alphas: &'a [Alpha],
+}
+
+/// Borrows three row-major ndarray views as transitions; views in another
+/// layout are refused (call `.as_standard_layout()` first).
+pub fn transitions<'a>(
+    z: ArrayView2<'a, f32>,
+    u: ArrayView2<'a, f32>,
+    z_pred: ArrayView2<'a, f32>,
+) -> Result<Transitions<'a>> {
+    let slice = |a: ArrayView2<'a, f32>, name: &str| {
+        a.to_slice().ok_or_else(|| {
+            Error::Usage(format!(
+                "`{name}` is not in row-major standard layout; pass `.as_standard_layout()`"
+            ))
+        })
+    };
+    let (n, dz) = z.dim();
+    let du = u.ncols();
+    Transitions::new(
+        n,
+        dz,
+        du,
+        slice(z, "z")?,
+        slice(u, "u")?,
+        slice(z_pred, "z_pred")?,
+    )
+    .map_err(|e| Error::Usage(e.message))
+}
+
+fn require(t: &Transitions<'_>, dz: usize, du: usize, what: &str) -> Result<()> {
+    if t.is_empty() {
+        return Err(Error::Usage(format!("the {what} set holds no transitions")));
+    }
+    if (t.dz(), t.du()) != (dz, du) {
+        return Err(Error::Usage(format!(
+            "the {what} set has Dz = {}, Du = {}; the bundle has Dz = {dz}, Du = {du}",
+            t.dz(),
+            t.du()
+        )));
+    }
+    for (key, v) in [("z", t.z()), ("u", t.u()), ("z_pred", t.z_pred())] {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(Error::Usage(format!(
+                "the {what} set's `{key}` holds a non-finite value at flat index {i}"
+            )));
+        }
+    }
+    Ok(())
+}
+
+impl Filter {
+    /// Fits the plugin's surrogate on `spec.train`, calibrates it on
+    /// `spec.calibration` at `spec.alphas`, and binds it to `bundle`.
+    pub fn fit(
+        bundle: Bundle,
+        library: &PluginLibrary,
+        spec: FitSpec<'_>,
+        options: &FilterOptions,
+    ) -> Result<Filter> {
+        let name = library.info().name.clone();
+        let (dz, du) = (bundle.dz(), bundle.du());
+        require(&spec.train, dz, du, "training")?;
+        require(&spec.calibration, dz, du, "calibration")?;
+        let mut config: serde_json::Value = if spec.config.trim().is_empty() {
+            serde_json::json!({})
+        } else {
+            serde_json::from_str(spec.config)
+                .map_err(|e| Error::Usage(format!("the plugin config is not JSON: {e}")))?
+        };
+        apply_threads(&mut config, library, options.threads.surrogate);
+        let mut instance = library
+            .create(&config.to_string())
+            .map_err(|e| Error::plugin(&name, e))?;
+        instance
+            .fit(&spec.train, spec.seed, &mut NoProgress)
+            .map_err(|e| Error::plugin(&name, e))?;
+        let n = spec.calibration.len();
+        let scored = score_all(&mut instance, &spec.calibration, &vec![false; n], &NoReport);
+        if scored.failed_count() > 0 {
+            return Err(Error::Internal(format!(
+                "plugin `{name}` could not score {} of {n} calibration transitions ({}); refusing to calibrate on them",
+                scored.failed_count(),
+                scored.first_error.unwrap_or_default()
+            )));
+        }
+        let calibration = Calibration::new(&scored.scores)?;
+        Self::assemble(
+            bundle,
+            instance,
+            library,
+            (dz, du),
+            calibration,
+            spec.alphas,
+            Vec::new(),
+            options,
+        )
+    }
+}

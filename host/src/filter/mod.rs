@@ -1,0 +1,257 @@
+//! The filter a planner calls every control step: one object that binds a
+//! world-model bundle, a fitted detector and its calibration, and answers
+//! "is this control safe to execute from here, and if not, which one is?".
+//!
+//! Open it once ([`Filter::open`] from paths, or [`Filter::fit`] from arrays
+//! in memory), then call its verbs from any number of threads:
+//! [`Filter::score_controls`], [`Filter::filter`], [`Filter::filter_batch`],
+//! [`Filter::in_avoid_set`], and [`Filter::observer`] for a per-episode
+//! encoder state. The verbs do no file I/O and never print; what a planner
+//! should know but need not stop for comes back as [`Warning`] values.
+//!
+//! Sharing: the fitted state (a kNN index, network weights) and the ONNX
+//! Runtime sessions exist once per filter. A call holds the world model's
+//! lock while the dynamics runs and then the surrogate's lock while it
+//! scores, so two threads can overlap one's dynamics with the other's
+//! scoring, and the answers never depend on how many threads call. Plugins
+//! score through `&mut self` (the SDK's contract), which is why each one is
+//! served behind its lock.
+
+pub mod audit;
+mod candidates;
+mod memory;
+mod observer;
+mod options;
+pub mod replay;
+mod verbs;
+mod warm;
+
+use std::path::Path;
+use std::sync::{Mutex, MutexGuard};
+
+use oodtool_sdk::{PluginLibrary, SurrogateInstance};
+
+use crate::calibration::{Alpha, Calibration, Threshold};
+use crate::detector::{self, Detector, Meta};
+use crate::world_model::manifest::Control;
+use crate::world_model::{Bundle, BundleOptions};
+use crate::{Error, Result};
+
+pub use candidates::{stream_seed, uniform, Candidates};
+pub use memory::{transitions, FitSpec};
+pub use observer::Observer;
+pub use options::{FilterOptions, PluginSearch, Threads};
+pub use verbs::{AvoidCheck, Choice, ControlScores, Decision, Warning};
+
+/// What the filter is made of, for logs and for the bindings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterInfo {
+    pub plugin: String,
+    pub plugin_version: String,
+    pub bundle_sha256: String,
+    pub dz: usize,
+    pub du: usize,
+    pub control: Control,
+    pub recurrent: bool,
+    /// Calibration scores behind the thresholds.
+    pub n_calibration: usize,
+}
+
+pub struct Filter {
+    bundle: Mutex<Bundle>,
+    surrogate: Mutex<SurrogateInstance>,
+    info: FilterInfo,
+    calibration: Calibration,
+    thresholds: Vec<Threshold>,
+    notes: Vec<Warning>,
+}
+
+/// Two alphas are the same calibrated level when they agree to rounding
+/// (0.1 typed by a user and 0.1 read back from JSON).
+fn same_alpha(a: Alpha, b: Alpha) -> bool {
+    (a.get() - b.get()).abs() <= 1e-12
+}
+
+/// A poisoned lock only means another thread panicked while it held the
+/// session; the session itself holds no half-done state between calls.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Sets the plugin's `threads` key, when it declares one.
+fn apply_threads(config: &mut serde_json::Value, lib: &PluginLibrary, threads: usize) {
+    let declared = lib.info().config_keys.iter().any(|k| k.name == "threads");
+    if let (true, true, Some(map)) = (declared, threads > 0, config.as_object_mut()) {
+        map.insert("threads".into(), threads.into());
+    }
+}
+
+impl Filter {
+    /// Opens the bundle at `bundle_dir` and the calibrated detector at
+    /// `detector_dir`, checks that they belong together, and warms up.
+    pub fn open(bundle_dir: &Path, detector_dir: &Path, options: &FilterOptions) -> Result<Filter> {
+        let meta = detector::read_meta(detector_dir)?;
+        let meta_path = detector_dir.join(detector::META_FILE);
+        let Some(rec) = meta.calibration.clone() else {
+            return Err(Error::input(
+                &meta_path,
+                format!(
+                    "the detector is not calibrated; run `oodtool calibrate --detector {} --data CAL.npz --alpha 0.1` first",
+                    detector_dir.display()
+                ),
+            ));
+        };
+        let bundle = Bundle::open(
+            bundle_dir,
+            BundleOptions {
+                intra_threads: options.threads.onnx,
+            },
+        )?;
+        match &meta.model_sha256 {
+            Some(fitted) if *fitted != bundle.sha256 => {
+                return Err(Error::Usage(format!(
+                    "{} was fitted on transitions of the world model with sha256 {fitted}, but {} has sha256 {}: \
+                     its scores would mean nothing here; refit the detector with this bundle",
+                    detector_dir.display(),
+                    bundle_dir.display(),
+                    bundle.sha256
+                )))
+            }
+            None if !options.allow_unbound_detector => {
+                return Err(Error::Usage(format!(
+                    "{} records no world-model hash (it was fitted on latent files), so nothing shows it belongs to {}; \
+                     fit it with `oodtool fit --model {}`, or set allow_unbound_detector",
+                    detector_dir.display(),
+                    bundle_dir.display(),
+                    bundle_dir.display()
+                )))
+            }
+            _ => {}
+        }
+        let registry = options.plugins.registry(options.allow_world_writable);
+        let lib = registry.get(&meta.plugin.name)?;
+        let mut run_meta: Meta = meta.clone();
+        apply_threads(&mut run_meta.config, lib, options.threads.surrogate);
+        let det = Detector::open_with(detector_dir, run_meta, lib)?;
+        let calibration = Calibration::new(&rec.scores)
+            .map_err(|e| Error::input(&meta_path, format!("calibration scores: {e}")))?;
+        let alphas = rec
+            .alphas
+            .iter()
+            .map(|&a| Alpha::new(a))
+            .collect::<Result<Vec<_>>>()
+            .map_err(|e| Error::input(&meta_path, format!("calibration alphas: {e}")))?;
+        let mut notes = Vec::new();
+        if let Some(n) = det.version_note {
+            notes.push(Warning::PluginVersion(n));
+        }
+        Self::assemble(
+            bundle,
+            det.instance,
+            lib,
+            (meta.dz, meta.du),
+            calibration,
+            &alphas,
+            notes,
+            options,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        mut bundle: Bundle,
+        mut surrogate: SurrogateInstance,
+        lib: &PluginLibrary,
+        (dz, du): (usize, usize),
+        calibration: Calibration,
+        alphas: &[Alpha],
+        mut notes: Vec<Warning>,
+        options: &FilterOptions,
+    ) -> Result<Filter> {
+        if (dz, du) != (bundle.dz(), bundle.du()) {
+            return Err(Error::Usage(format!(
+                "the detector has Dz = {dz}, Du = {du}, the bundle {} has Dz = {}, Du = {}",
+                bundle.dir.display(),
+                bundle.dz(),
+                bundle.du()
+            )));
+        }
+        if alphas.is_empty() {
+            return Err(Error::Usage("no calibrated alpha".into()));
+        }
+        let thresholds: Vec<Threshold> = alphas.iter().map(|&a| calibration.threshold(a)).collect();
+        if let Some(t) = thresholds
+            .iter()
+            .find(|t| t.is_infinite() && !options.allow_infinite_threshold)
+        {
+            return Err(Error::Usage(format!(
+                "at alpha {} the threshold is +inf ({} calibration scores are too few: rank {} > {}), \
+                 so the filter could never reject a control; calibrate on at least {} transitions, or set allow_infinite_threshold",
+                t.alpha,
+                t.n,
+                t.k,
+                t.n,
+                (1.0 / t.alpha.get()).ceil() as usize - 1
+            )));
+        }
+        notes.extend(warm::warm_up(
+            &mut bundle,
+            &mut surrogate,
+            options.warm_up_rows,
+        ));
+        let info = FilterInfo {
+            plugin: lib.info().name.clone(),
+            plugin_version: lib.info().version.clone(),
+            bundle_sha256: bundle.sha256.clone(),
+            dz,
+            du,
+            control: bundle.manifest.control.clone(),
+            recurrent: bundle.is_recurrent(),
+            n_calibration: calibration.n(),
+        };
+        Ok(Filter {
+            bundle: Mutex::new(bundle),
+            surrogate: Mutex::new(surrogate),
+            info,
+            calibration,
+            thresholds,
+            notes,
+        })
+    }
+
+    pub(crate) fn lock_bundle(&self) -> MutexGuard<'_, Bundle> {
+        lock(&self.bundle)
+    }
+
+    pub fn info(&self) -> &FilterInfo {
+        &self.info
+    }
+
+    /// Notes from opening: a plugin version that differs from the one that
+    /// fitted the detector, a warm-up that failed.
+    pub fn notes(&self) -> &[Warning] {
+        &self.notes
+    }
+
+    /// The calibrated alphas, in calibration order.
+    pub fn alphas(&self) -> Vec<Alpha> {
+        self.thresholds.iter().map(|t| t.alpha).collect()
+    }
+
+    /// The threshold at a calibrated alpha; any other alpha is an error.
+    pub fn threshold(&self, alpha: Alpha) -> Result<Threshold> {
+        self.thresholds
+            .iter()
+            .find(|t| same_alpha(t.alpha, alpha))
+            .copied()
+            .ok_or_else(|| Error::AlphaNotCalibrated {
+                alpha: alpha.get(),
+                calibrated: self.thresholds.iter().map(|t| t.alpha.get()).collect(),
+            })
+    }
+
+    /// The conformal p-value (1 + #{cal >= s}) / (n + 1) of a score; 0 for NaN.
+    pub fn p_value(&self, score: f32) -> f64 {
+        self.calibration.p_value(score)
+    }
+}

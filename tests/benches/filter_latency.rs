@@ -1,0 +1,330 @@
+//! Latency of one filter step through the library, for each built-in
+//! surrogate at K = 1, 16 and 64 candidates, on an MLP bundle with Dz = 64
+//! made here; beside it, the same kNN step written as a researcher would
+//! (numpy + faiss + onnxruntime on the same dynamics graph, one thread
+//! each: models/bench_filter_reference.py), rounds alternating so that both
+//! see the same load.
+//!
+//! Reports median and p99, the first call after open against the median,
+//! the library/Python ratio of medians with a bootstrap interval, and the
+//! per-call overhead: the filter's median minus the medians of the same
+//! dynamics run and surrogate call made directly, interleaved with it.
+//!
+//! Run with `make bench` (release plugins and the Python environment), or
+//! `cargo bench -p oodtool-tests --bench filter_latency -- knn` for one
+//! surrogate; OODTOOL_PYTHON names another Python with faiss-cpu,
+//! onnxruntime and numpy.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use ndarray::Array2;
+use ndarray_npy::NpzWriter;
+use oodtool::filter::{Candidates, Filter, FilterOptions, FitSpec};
+use oodtool::world_model::{Bundle, BundleOptions};
+use oodtool::Alpha;
+use oodtool_onnx::{Dim, Graph};
+use oodtool_sdk::Transitions;
+use oodtool_tests::workspace_root;
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+const DZ: usize = 64;
+const DU: usize = 2;
+const HIDDEN: usize = 256;
+const N_REF: usize = 100_000;
+const CALLS: usize = 300;
+const ROUNDS: usize = 2;
+
+fn weights(rng: &mut StdRng, n_in: usize, n_out: usize) -> Vec<f32> {
+    let s = (1.0 / n_in as f32).sqrt();
+    (0..n_in * n_out)
+        .map(|_| s * rng.sample::<f32, _>(StandardNormal))
+        .collect()
+}
+
+fn batch(d: usize) -> [Dim; 2] {
+    [Dim::Named("batch"), Dim::Fixed(d)]
+}
+
+/// An MLP world model: a one-layer encoder and dynamics
+/// z' = z + W3 silu(W2 silu(W1 [z, u])).
+fn make_bundle(dir: &Path) {
+    let mut rng = StdRng::seed_from_u64(7);
+    std::fs::create_dir_all(dir).unwrap();
+    let mut g = Graph::new("encoder");
+    let obs = g.input("obs", &batch(DZ));
+    let w = weights(&mut rng, DZ, DZ);
+    let z = g.dense(&obs, &w, &[0.0; DZ], DZ, DZ);
+    g.output(&z, "z", &batch(DZ));
+    std::fs::write(dir.join("encoder.onnx"), g.finish()).unwrap();
+
+    let mut g = Graph::new("dynamics");
+    let z = g.input("z", &batch(DZ));
+    let u = g.input("u", &batch(DU));
+    let x = g.node("Concat", &[&z, &u], &[("axis", 1)], "");
+    let (w1, w2, w3) = (
+        weights(&mut rng, DZ + DU, HIDDEN),
+        weights(&mut rng, HIDDEN, HIDDEN),
+        weights(&mut rng, HIDDEN, DZ),
+    );
+    let h = g.dense(&x, &w1, &[0.0; HIDDEN], DZ + DU, HIDDEN);
+    let h = g.silu(&h);
+    let h = g.dense(&h, &w2, &[0.0; HIDDEN], HIDDEN, HIDDEN);
+    let h = g.silu(&h);
+    let d = g.dense(&h, &w3, &[0.0; DZ], HIDDEN, DZ);
+    let zp = g.op("Add", &[&z, &d]);
+    g.output(&zp, "z_pred", &batch(DZ));
+    std::fs::write(dir.join("dynamics.onnx"), g.finish()).unwrap();
+    let manifest = serde_json::json!({
+        "format": "oodtool-world-model", "schema_version": 1, "name": "bench-mlp64",
+        "observations": [{"name": "obs", "shape": [DZ], "dtype": "float32"}],
+        "latent": [{"name": "z", "shape": [DZ]}],
+        "control": {"dim": DU, "low": [-1.0, -1.0], "high": [1.0, 1.0]},
+        "encoder": {"kind": "markov", "file": "encoder.onnx",
+                    "observation_inputs": {"obs": "obs"}, "latent_outputs": {"z": "z"}},
+        "dynamics": {"file": "dynamics.onnx", "latent_inputs": {"z": "z"},
+                     "control_input": "u", "latent_outputs": {"z": "z_pred"}}
+    });
+    std::fs::write(dir.join("bundle.json"), manifest.to_string()).unwrap();
+}
+
+struct Data {
+    n: usize,
+    z: Vec<f32>,
+    u: Vec<f32>,
+    z_pred: Vec<f32>,
+}
+
+impl Data {
+    fn new(bundle: &mut Bundle, n: usize, seed: u64) -> Data {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let z: Vec<f32> = (0..n * DZ).map(|_| rng.sample(StandardNormal)).collect();
+        let u: Vec<f32> = (0..n * DU).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let mut z_pred = Vec::with_capacity(n * DZ);
+        for s in (0..n).step_by(4096) {
+            let e = (s + 4096).min(n);
+            z_pred.extend(
+                bundle
+                    .predict(e - s, &z[s * DZ..e * DZ], &u[s * DU..e * DU])
+                    .unwrap(),
+            );
+        }
+        Data { n, z, u, z_pred }
+    }
+
+    fn view(&self, rows: usize) -> Transitions<'_> {
+        Transitions::new(
+            rows,
+            DZ,
+            DU,
+            &self.z[..rows * DZ],
+            &self.u[..rows * DU],
+            &self.z_pred[..rows * DZ],
+        )
+        .unwrap()
+    }
+}
+
+fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * q).round() as usize]
+}
+
+/// A 95% bootstrap interval of median(a) / median(b).
+fn ratio_interval(a: &[f64], b: &[f64]) -> (f64, f64) {
+    let mut rng = StdRng::seed_from_u64(1);
+    let mut ratios: Vec<f64> = (0..2000)
+        .map(|_| {
+            let ra: Vec<f64> = (0..a.len()).map(|_| a[rng.gen_range(0..a.len())]).collect();
+            let rb: Vec<f64> = (0..b.len()).map(|_| b[rng.gen_range(0..b.len())]).collect();
+            quantile(&ra, 0.5) / quantile(&rb, 0.5)
+        })
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    (quantile(&ratios, 0.025), quantile(&ratios, 0.975))
+}
+
+fn release_plugins() -> PathBuf {
+    let dir = workspace_root().join("target/release");
+    let lib = dir.join(format!(
+        "{}oodtool_knn{}",
+        std::env::consts::DLL_PREFIX,
+        std::env::consts::DLL_SUFFIX
+    ));
+    assert!(
+        lib.exists(),
+        "build the plugins: cargo build --release -p oodtool-knn -p oodtool-fm -p oodtool-ensemble"
+    );
+    dir
+}
+
+fn python_reference(dir: &Path, k: usize, tau: f32) -> Option<Vec<f64>> {
+    let root = workspace_root();
+    let python = std::env::var("OODTOOL_PYTHON").unwrap_or_else(|_| {
+        root.join("deps/pyenv/bin/python")
+            .to_string_lossy()
+            .into_owned()
+    });
+    let out = Command::new(&python)
+        .arg(root.join("models/bench_filter_reference.py"))
+        .arg(dir)
+        .args([k.to_string(), CALLS.to_string(), tau.to_string()])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).ok()?;
+            Some(
+                v["seconds"]
+                    .as_array()?
+                    .iter()
+                    .filter_map(|x| x.as_f64())
+                    .collect(),
+            )
+        }
+        Ok(o) => {
+            eprintln!(
+                "the Python reference failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            None
+        }
+        Err(e) => {
+            eprintln!(
+                "no Python reference ({python}: {e}); run `make bench` or set OODTOOL_PYTHON"
+            );
+            None
+        }
+    }
+}
+
+fn main() {
+    let only: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let plugins = release_plugins();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("mlp64");
+    make_bundle(&dir);
+    let mut b = Bundle::open(&dir, BundleOptions::default()).unwrap();
+    let train = Data::new(&mut b, N_REF, 1);
+    let cal = Data::new(&mut b, 2000, 2);
+    let states = Data::new(&mut b, 64, 3);
+    {
+        // The kNN reference set for the Python side.
+        let mut w = NpzWriter::new(std::fs::File::create(dir.join("reference.npz")).unwrap());
+        w.add_array(
+            "z_pred",
+            &Array2::from_shape_vec((N_REF, DZ), train.z_pred.clone()).unwrap(),
+        )
+        .unwrap();
+        w.add_array(
+            "z",
+            &Array2::from_shape_vec((64, DZ), states.z.clone()).unwrap(),
+        )
+        .unwrap();
+        w.add_array(
+            "u",
+            &Array2::from_shape_vec((64, DU), states.u.clone()).unwrap(),
+        )
+        .unwrap();
+        w.finish().unwrap();
+    }
+    let registry = oodtool_tests::registry_in(&[&plugins]);
+    let alpha = Alpha::new(0.1).unwrap();
+    println!("filter_latency: Dz = {DZ}, Du = {DU}, MLP dynamics {HIDDEN}x2, one thread for ONNX Runtime and the surrogate");
+    for (name, config, n_train) in [
+        ("knn", r#"{"k": 20}"#, N_REF),
+        ("fm", r#"{"steps": 10, "epochs": 2}"#, 20_000),
+        ("ensemble", r#"{"members": 10, "epochs": 2}"#, 20_000),
+    ] {
+        if only.as_deref().is_some_and(|o| !name.contains(o)) {
+            continue;
+        }
+        let lib = registry.get(name).unwrap();
+        let bundle = Bundle::open(&dir, BundleOptions::default()).unwrap();
+        let spec = FitSpec {
+            config,
+            seed: 0,
+            train: train.view(n_train),
+            calibration: cal.view(cal.n),
+            alphas: &[alpha],
+        };
+        let filter = Filter::fit(
+            bundle,
+            lib,
+            spec,
+            &FilterOptions::with_plugin_dirs([&plugins]),
+        )
+        .unwrap();
+        let tau = filter.threshold(alpha).unwrap().tau;
+        // The same surrogate and dynamics, called directly.
+        let mut direct_config: serde_json::Value = serde_json::from_str(config).unwrap();
+        direct_config["threads"] = 1.into();
+        let mut direct = lib.create(&direct_config.to_string()).unwrap();
+        direct
+            .fit(&train.view(n_train), 0, &mut oodtool_sdk::NoProgress)
+            .unwrap();
+        let mut dynamics = Bundle::open(&dir, BundleOptions::default()).unwrap();
+        for k in [1usize, 16, 64] {
+            let mut filter_t = Vec::new();
+            let mut dyn_t = Vec::new();
+            let mut score_t = Vec::new();
+            let mut py_t = Vec::new();
+            let mut first = None;
+            for round in 0..ROUNDS {
+                for c in 0..CALLS {
+                    let s = c % states.n;
+                    let z = &states.z[s * DZ..(s + 1) * DZ];
+                    let u = &states.u[s * DU..(s + 1) * DU];
+                    let t0 = Instant::now();
+                    let d = filter
+                        .filter(z, u, &Candidates::Uniform { k, seed: c as u64 }, alpha)
+                        .unwrap();
+                    let dt = t0.elapsed().as_secs_f64();
+                    if first.is_none() {
+                        first = Some(dt);
+                    }
+                    filter_t.push(dt);
+                    let zs: Vec<f32> = z.iter().copied().cycle().take((k + 1) * DZ).collect();
+                    let mut us = u.to_vec();
+                    us.extend_from_slice(&d.candidates);
+                    let t0 = Instant::now();
+                    let zp = dynamics.predict(k + 1, &zs, &us).unwrap();
+                    dyn_t.push(t0.elapsed().as_secs_f64());
+                    let t = Transitions::new(k + 1, DZ, DU, &zs, &us, &zp).unwrap();
+                    let mut out = vec![0.0f32; k + 1];
+                    let t0 = Instant::now();
+                    direct.score(&t, &mut out).unwrap();
+                    score_t.push(t0.elapsed().as_secs_f64());
+                }
+                if name == "knn" {
+                    if let Some(p) = python_reference(&dir, k, tau) {
+                        py_t.extend(p);
+                    }
+                }
+                let _ = round;
+            }
+            let med = quantile(&filter_t, 0.5);
+            let overhead = med - quantile(&dyn_t, 0.5) - quantile(&score_t, 0.5);
+            print!(
+                "  {name:<8} K = {k:>2}: median {:>8.1} us  p99 {:>8.1} us  first/median {:.2}  overhead {:>6.1} us",
+                med * 1e6,
+                quantile(&filter_t, 0.99) * 1e6,
+                first.unwrap() / med,
+                overhead * 1e6
+            );
+            if py_t.is_empty() {
+                println!();
+            } else {
+                let (lo, hi) = ratio_interval(&filter_t, &py_t);
+                println!(
+                    "  | python median {:>8.1} us p99 {:>8.1} us  ratio {:.2} [{lo:.2}, {hi:.2}]",
+                    quantile(&py_t, 0.5) * 1e6,
+                    quantile(&py_t, 0.99) * 1e6,
+                    med / quantile(&py_t, 0.5)
+                );
+            }
+        }
+    }
+}

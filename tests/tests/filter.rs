@@ -1,0 +1,446 @@
+//! The filter API against a brute-force reimplementation, on the committed
+//! `mlp` fixture bundle, with the real plugins through the real loader.
+
+use std::path::Path;
+
+use oodtool::filter::{Candidates, Choice, Decision, Filter, Warning};
+use oodtool::world_model::{Bundle, BundleOptions};
+use oodtool::Alpha;
+use oodtool_tests::{
+    encoded_fixture, fitted_filter, fitted_filter_on, fixtures_dir, model_fixture, profile_dir,
+    split_by_episode, Set,
+};
+
+/// Scores one transition (z, u, z_pred).
+type ScoreOne<'a> = dyn FnMut(&[f32], &[f32], &[f32]) -> f32 + 'a;
+
+fn alpha() -> Alpha {
+    Alpha::new(0.1).unwrap()
+}
+
+/// The dynamics, one control at a time, in a bundle of its own.
+fn predict_each(z: &[f32], controls: &[f32], du: usize) -> Vec<Vec<f32>> {
+    let mut b = Bundle::open(&model_fixture("mlp"), BundleOptions::default()).unwrap();
+    controls
+        .chunks(du)
+        .map(|u| b.predict(1, z, u).unwrap())
+        .collect()
+}
+
+/// The decision rule written out plainly: keep the reference at or below
+/// tau; otherwise the first candidate with the smallest score.
+fn brute_decision(reference: f32, candidates: &[f32], tau: f32) -> (bool, usize, bool) {
+    // NaN compares false either way: write out that it counts as OOD.
+    let ood = |s: f32| s.is_nan() || s > tau;
+    let rejected = ood(reference);
+    let mut best = 0;
+    for i in 1..candidates.len() {
+        if candidates[i] < candidates[best] {
+            best = i;
+        }
+    }
+    let all_ood = candidates.iter().all(|s| ood(*s));
+    (rejected, best, all_ood)
+}
+
+/// Candidates with a tie (3 and 7 are the same control), a NaN control and
+/// one outside the bounds.
+fn candidate_set() -> Vec<f32> {
+    let mut c = Vec::new();
+    for i in 0..12 {
+        let a = -0.9 + 0.15 * i as f32;
+        c.extend_from_slice(&[a, 0.5 * (a * 3.0).sin()]);
+    }
+    let three = [c[6], c[7]];
+    c[14] = three[0];
+    c[15] = three[1];
+    c.extend_from_slice(&[f32::NAN, 0.2]);
+    c.extend_from_slice(&[3.0, 0.0]);
+    c
+}
+
+fn close(a: f32, b: f32) -> bool {
+    (a.is_infinite() && a == b) || (a - b).abs() <= 1e-4 * (1.0 + b.abs())
+}
+
+/// Checks one decision against brute force with `score` scoring one
+/// transition at a time (+inf where it cannot).
+fn check(f: &Filter, z: &[f32], u_ref: &[f32], controls: &[f32], score: &mut ScoreOne) -> Decision {
+    let du = 2;
+    let d = f
+        .filter(z, u_ref, &Candidates::Explicit(controls), alpha())
+        .unwrap();
+    let tau = f.threshold(alpha()).unwrap().tau;
+    let preds = predict_each(z, controls, du);
+    let brute: Vec<f32> = preds
+        .iter()
+        .zip(controls.chunks(du))
+        .map(|(zp, u)| {
+            if zp.iter().chain(u).all(|v| v.is_finite()) {
+                score(z, u, zp)
+            } else {
+                f32::INFINITY
+            }
+        })
+        .collect();
+    let ref_pred = &predict_each(z, u_ref, du)[0];
+    let brute_ref = if ref_pred.iter().chain(u_ref).all(|v| v.is_finite()) {
+        score(z, u_ref, ref_pred)
+    } else {
+        f32::INFINITY
+    };
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(
+        bits(&d.candidates),
+        bits(controls),
+        "the candidates as given"
+    );
+    for (i, (&got, &want)) in d.candidate_scores.iter().zip(&brute).enumerate() {
+        assert!(
+            close(got, want),
+            "candidate {i}: filter {got}, brute force {want}"
+        );
+    }
+    assert!(
+        close(d.reference_score, brute_ref),
+        "reference: {} vs {brute_ref}",
+        d.reference_score
+    );
+    let (rejected, best, all_ood) = brute_decision(brute_ref, &brute, tau);
+    assert_eq!(d.reference_rejected, rejected);
+    assert_eq!(d.best_candidate, best, "scores {:?}", d.candidate_scores);
+    assert_eq!(d.all_ood, all_ood);
+    assert_eq!(d.tau, tau);
+    if rejected {
+        assert_eq!(d.choice, Choice::Candidate(best));
+        assert_eq!(
+            bits(&d.control),
+            bits(&controls[best * du..(best + 1) * du])
+        );
+    } else {
+        assert_eq!(d.choice, Choice::Reference);
+        assert_eq!(bits(&d.control), bits(u_ref));
+    }
+    d
+}
+
+/// Runs the cases every surrogate must get right: an in-distribution state,
+/// a NaN reference, and a state far from the data where every candidate is OOD.
+fn cases(f: &Filter, test: &Set, score: &mut ScoreOne) {
+    let controls = candidate_set();
+    let mut kept = 0;
+    for i in (0..test.n).step_by(7) {
+        let z = &test.z[i * test.dz..(i + 1) * test.dz];
+        let u = &test.u[i * test.du..(i + 1) * test.du];
+        let d = check(f, z, u, &controls, score);
+        kept += usize::from(!d.reference_rejected);
+        assert_eq!(
+            d.candidate_scores[12],
+            f32::INFINITY,
+            "the NaN control is unscorable"
+        );
+        assert_eq!(
+            d.candidate_scores[3], d.candidate_scores[7],
+            "a tie scores alike"
+        );
+        assert!(d.warnings.iter().any(|w| matches!(
+            w,
+            Warning::ControlOutOfBounds {
+                candidate: Some(13),
+                ..
+            }
+        )));
+        assert!(d
+            .warnings
+            .iter()
+            .any(|w| matches!(w, Warning::Unscored { .. })));
+    }
+    assert!(kept > 0, "some logged controls are kept");
+    let z = &test.z[..test.dz];
+    let d = check(f, z, &[f32::NAN, 0.0], &controls, score);
+    assert!(d.reference_rejected && d.reference_score == f32::INFINITY);
+    assert_eq!(d.reference_p_value, 0.0);
+    // Far from the data every candidate is OOD (how far depends on the surrogate).
+    let all_ood = [2.0f32, 4.0, 8.0, 40.0, 400.0]
+        .into_iter()
+        .find_map(|shift| {
+            let far: Vec<f32> = z.iter().map(|v| v + shift).collect();
+            let d = check(f, &far, &test.u[..2], &controls, score);
+            d.all_ood.then_some(d)
+        });
+    let d = all_ood.expect("some state far from the data has every candidate OOD");
+    assert!(d.reference_rejected);
+    assert!(
+        matches!(d.choice, Choice::Candidate(_)),
+        "the least-OOD candidate is still named"
+    );
+}
+
+fn kept_out() -> (Set, Set, Set) {
+    let (set, episode) = encoded_fixture("mlp");
+    let (train, rest) = split_by_episode(&set, &episode);
+    let half: Vec<usize> = (0..rest.n).collect();
+    let (a, b): (Vec<usize>, Vec<usize>) = half.iter().partition(|&&i| i % 2 == 0);
+    (train, rest.rows(&a), rest.rows(&b))
+}
+
+#[test]
+fn knn_decisions_equal_brute_force() {
+    let (train, cal, test) = kept_out();
+    let dirs = [profile_dir()];
+    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
+    let k = 5;
+    let f = fitted_filter_on(
+        "mlp",
+        "knn",
+        &format!("{{\"k\": {k}}}"),
+        &dirs,
+        &[0.1],
+        &train,
+        &cal,
+    );
+    let reference = train.z_pred.clone();
+    let dz = train.dz;
+    let mut score = |_: &[f32], _: &[f32], zp: &[f32]| {
+        let mut d: Vec<f64> = reference
+            .chunks(dz)
+            .map(|r| {
+                r.iter()
+                    .zip(zp)
+                    .map(|(a, b)| f64::from(a - b).powi(2))
+                    .sum::<f64>()
+            })
+            .collect();
+        d.sort_by(f64::total_cmp);
+        (d[..k].iter().map(|x| x.sqrt()).sum::<f64>() / k as f64) as f32
+    };
+    cases(&f, &test, &mut score);
+}
+
+/// Brute force for the trained surrogates: a second instance loaded from
+/// the same fitted state, scoring one transition per call.
+fn plugin_brute(plugin: &str, config: &str) {
+    let (train, cal, test) = kept_out();
+    let dirs = [profile_dir()];
+    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
+    let f = fitted_filter_on("mlp", plugin, config, &dirs, &[0.1], &train, &cal);
+    let registry = oodtool_tests::registry_in(&dirs);
+    let lib = registry.get(plugin).unwrap();
+    let mut fit = lib.create(config).unwrap();
+    fit.fit(&train.view(), 0, &mut oodtool_sdk::NoProgress)
+        .unwrap();
+    let state = fit.save().unwrap();
+    let mut single = lib.create(config).unwrap();
+    single.load(&state).unwrap();
+    let (dz, du) = (train.dz, train.du);
+    let mut score = |z: &[f32], u: &[f32], zp: &[f32]| {
+        let t = oodtool_sdk::Transitions::new(1, dz, du, z, u, zp).unwrap();
+        let mut out = [0.0f32];
+        match single.score(&t, &mut out) {
+            Ok(()) if !out[0].is_nan() => out[0],
+            _ => f32::INFINITY,
+        }
+    };
+    cases(&f, &test, &mut score);
+}
+
+#[test]
+fn fm_decisions_equal_brute_force() {
+    plugin_brute("fm", r#"{"width": 32, "depth": 2, "epochs": 5}"#);
+}
+
+#[test]
+fn ensemble_decisions_equal_brute_force() {
+    plugin_brute("ensemble", r#"{"members": 4, "width": 16, "epochs": 5}"#);
+}
+
+#[test]
+fn a_panicking_plugin_fails_closed_candidate_by_candidate() {
+    let (train, cal, test) = kept_out();
+    let controls = candidate_set();
+    let z = &test.z[..test.dz];
+    let preds = predict_each(z, &controls, 2);
+    let mut firsts: Vec<f32> = preds
+        .iter()
+        .map(|p| p[0])
+        .filter(|v| v.is_finite())
+        .collect();
+    firsts.sort_by(f32::total_cmp);
+    let panic_above = firsts[firsts.len() / 2];
+    let keep: Vec<usize> = (0..cal.n)
+        .filter(|&i| cal.z_pred[i * cal.dz] <= panic_above)
+        .collect();
+    assert!(
+        keep.len() >= 10,
+        "enough calibration rows below the panic line"
+    );
+    let cal = cal.rows(&keep);
+    let dirs = [fixtures_dir().to_path_buf()];
+    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
+    let config = format!("{{\"panic_above\": {panic_above}}}");
+    let f = fitted_filter_on("mlp", "panicky", &config, &dirs, &[0.1], &train, &cal);
+    let mut score = |_: &[f32], _: &[f32], zp: &[f32]| {
+        if zp[0] > panic_above {
+            f32::INFINITY
+        } else {
+            zp.iter().map(|v| v * v).sum::<f32>().sqrt()
+        }
+    };
+    let d = check(&f, z, &test.u[..2], &controls, &mut score);
+    let panicked = d
+        .candidate_scores
+        .iter()
+        .filter(|s| s.is_infinite())
+        .count();
+    assert!(panicked >= 5, "{:?}", d.candidate_scores);
+    assert!(d.candidate_scores.iter().any(|s| s.is_finite()));
+}
+
+#[test]
+fn verbs_agree_with_each_other() {
+    let dirs = [profile_dir()];
+    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
+    let f = fitted_filter("mlp", "knn", r#"{"k": 5}"#, &dirs, &[0.1, 0.05]);
+    let (set, _) = encoded_fixture("mlp");
+    let z = &set.z[..set.dz];
+    let cands = Candidates::Uniform { k: 16, seed: 42 };
+    let s = f.score_controls(z, &cands, alpha()).unwrap();
+    assert_eq!(s.controls.len(), 32);
+    assert!(s.controls.chunks(2).all(|u| f.info().control.in_bounds(u)));
+    for (sc, (&p, &o)) in s.scores.iter().zip(s.p_values.iter().zip(&s.ood)) {
+        assert_eq!(o, *sc > s.threshold.tau);
+        assert_eq!(p, f.p_value(*sc));
+    }
+    let d = f.filter(z, &set.u[..2], &cands, alpha()).unwrap();
+    assert_eq!(d.candidates, s.controls, "the same seeded candidates");
+    assert_eq!(d.candidate_scores, s.scores);
+    let avoid = f.in_avoid_set(z, &cands, alpha()).unwrap();
+    assert_eq!(avoid.in_avoid_set, s.ood.iter().all(|o| *o));
+    assert_eq!(avoid.best_score, d.best_score);
+    let far: Vec<f32> = z.iter().map(|v| v + 40.0).collect();
+    assert!(f.in_avoid_set(&far, &cands, alpha()).unwrap().in_avoid_set);
+
+    // filter_batch: state i draws from (seed, i); state 0 equals `filter`.
+    let n = 5;
+    let zs = &set.z[..n * set.dz];
+    let us = &set.u[..n * set.du];
+    // FAISS takes another code path (BLAS) for 20 queries or more, so a
+    // batch's scores agree with single calls to float rounding.
+    let same = |a: &Decision, b: &Decision| {
+        assert_eq!(a.candidates, b.candidates);
+        assert_eq!((a.choice, a.best_candidate), (b.choice, b.best_candidate));
+        for (x, y) in a.candidate_scores.iter().zip(&b.candidate_scores) {
+            assert!(close(*x, *y), "{x} vs {y}");
+        }
+        assert!(close(a.reference_score, b.reference_score));
+    };
+    let batch = f.filter_batch(zs, us, &cands, alpha()).unwrap();
+    assert_eq!(batch.len(), n);
+    same(&batch[0], &d);
+    for (i, b) in batch.iter().enumerate() {
+        let own = oodtool::filter::uniform(&f.info().control, 16, 42, i);
+        let one = f
+            .filter(
+                &zs[i * 8..(i + 1) * 8],
+                &us[i * 2..(i + 1) * 2],
+                &Candidates::Explicit(&own),
+                alpha(),
+            )
+            .unwrap();
+        same(b, &one);
+    }
+    assert_ne!(batch[0].candidates, batch[1].candidates);
+
+    // Only calibrated alphas.
+    assert!(f.threshold(Alpha::new(0.05).unwrap()).is_ok());
+    let e = f
+        .filter(z, &set.u[..2], &cands, Alpha::new(0.2).unwrap())
+        .unwrap_err();
+    assert!(
+        matches!(e, oodtool::Error::AlphaNotCalibrated { .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("0.1, 0.05"), "{e}");
+    // Bad shapes are typed usage errors, never panics.
+    assert!(f.filter(&z[..3], &set.u[..2], &cands, alpha()).is_err());
+    assert!(f.filter(z, &set.u[..1], &cands, alpha()).is_err());
+    assert!(f
+        .filter(z, &set.u[..2], &Candidates::Explicit(&[]), alpha())
+        .is_err());
+    assert!(f
+        .filter(z, &set.u[..2], &Candidates::Discrete, alpha())
+        .is_err());
+}
+
+#[test]
+fn the_observer_reproduces_encode_step_by_step_on_the_rssm_fixture() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = model_fixture("rssm");
+    let obs_path = model.join("obs.npz");
+    let out = dir.path().join("latent.npz");
+    let o = oodtool_tests::oodtool(
+        dir.path(),
+        &[
+            "encode",
+            "--model",
+            model.to_str().unwrap(),
+            "--obs",
+            obs_path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", oodtool_tests::stderr(&o));
+    let mut enc = ndarray_npy::NpzReader::new(std::fs::File::open(&out).unwrap()).unwrap();
+    let z: ndarray::Array2<f32> = enc.by_name("z").unwrap();
+    let z_next: ndarray::Array2<f32> = enc.by_name("z_next").unwrap();
+    let t_enc: ndarray::Array1<i64> = enc.by_name("t").unwrap();
+    let mut raw = ndarray_npy::NpzReader::new(std::fs::File::open(&obs_path).unwrap()).unwrap();
+    let obs: ndarray::Array2<f32> = raw.by_name("obs").unwrap();
+    let u: ndarray::Array2<f32> = raw.by_name("u").unwrap();
+    let episode: ndarray::Array1<i64> = raw.by_name("episode").unwrap();
+
+    let dirs = [profile_dir()];
+    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
+    let f = fitted_filter("rssm", "knn", r#"{"k": 5}"#, &dirs, &[0.1]);
+    assert!(f.info().recurrent);
+    let mut observer = f.observer();
+    // Transition rows are every step but each episode's last; the observer
+    // sees every step, so step s of the log is transition row r, or the
+    // previous row's z_next at an episode's last step.
+    let mut row = 0;
+    let mut checked = 0;
+    for s in 0..obs.nrows() {
+        let start = s == 0 || episode[s] != episode[s - 1];
+        if start {
+            observer.reset();
+        }
+        let u_prev = if start {
+            u.row(s).to_vec()
+        } else {
+            u.row(s - 1).to_vec()
+        };
+        let got = observer
+            .observe(
+                &[oodtool::world_model::bundle::ObsData::F32(
+                    obs.row(s).as_slice().unwrap(),
+                )],
+                &u_prev,
+            )
+            .unwrap();
+        let last = s + 1 == obs.nrows() || episode[s + 1] != episode[s];
+        let want = if last {
+            z_next.row(row - 1).to_vec()
+        } else {
+            assert_eq!(t_enc[row], if start { 0 } else { t_enc[row - 1] + 1 });
+            row += 1;
+            z.row(row - 1).to_vec()
+        };
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() <= 1e-6, "step {s}: {a} vs {b}");
+        }
+        checked += 1;
+    }
+    assert_eq!(row, z.nrows());
+    assert!(checked > row);
+}
