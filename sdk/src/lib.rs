@@ -31,6 +31,14 @@
 //! ```
 //!
 //! [`testing::check_roundtrip`] runs a plugin through the real ABI in-process.
+//!
+//! Threads: a planner shares one opened filter between its threads, and the
+//! host serves each surrogate instance behind a lock, so `score` keeps its
+//! `&mut self` and is never entered twice at once on one instance. Plugins
+//! built against this SDK (0.1) therefore load and are shared unchanged. A
+//! plugin that declares a `threads` config key gets the filter's thread
+//! count written into it; it should then run no thread pool that spins
+//! between calls.
 
 // A library never prints: output is the binary's business.
 #![deny(clippy::print_stdout, clippy::print_stderr)]

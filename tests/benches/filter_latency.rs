@@ -1,9 +1,9 @@
 //! Latency of one filter step through the library, for each built-in
 //! surrogate at K = 1, 16 and 64 candidates, on an MLP bundle with Dz = 64
-//! made here; beside it, the same kNN step written as a researcher would
-//! (numpy + faiss + onnxruntime on the same dynamics graph, one thread
-//! each: models/bench_filter_reference.py), rounds alternating so that both
-//! see the same load.
+//! made here; beside it, the same step written as a researcher would
+//! (vectorized numpy, faiss and onnxruntime on the same dynamics graph, one
+//! thread each: models/bench_filter_reference.py), rounds alternating so
+//! that both see the same load.
 //!
 //! Reports median and p99, the first call after open against the median,
 //! the library/Python ratio of medians with a bootstrap interval, and the
@@ -16,7 +16,6 @@
 //! onnxruntime and numpy.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Instant;
 
 use ndarray::Array2;
@@ -161,43 +160,50 @@ fn release_plugins() -> PathBuf {
     dir
 }
 
-fn python_reference(dir: &Path, k: usize, tau: f32) -> Option<Vec<f64>> {
-    let root = workspace_root();
-    let python = std::env::var("OODTOOL_PYTHON").unwrap_or_else(|_| {
-        root.join("deps/pyenv/bin/python")
-            .to_string_lossy()
-            .into_owned()
+fn python_steps(dir: &Path, surrogate: &str, k: usize, tau: f32) -> Option<Vec<f64>> {
+    let args = [
+        dir.to_string_lossy().into_owned(),
+        surrogate.to_owned(),
+        k.to_string(),
+        CALLS.to_string(),
+        tau.to_string(),
+    ];
+    let v = oodtool_tests::python_reference("bench_filter_reference.py", &args)?;
+    Some(
+        v["seconds"]
+            .as_array()?
+            .iter()
+            .filter_map(|x| x.as_f64())
+            .collect(),
+    )
+}
+
+/// Filter steps per second at K = 16 with `threads` planner threads
+/// sharing the one filter.
+fn throughput(filter: &Filter, states: &Data, threads: usize, alpha: Alpha) -> f64 {
+    let per_thread = 200;
+    let t0 = Instant::now();
+    std::thread::scope(|scope| {
+        for t in 0..threads {
+            scope.spawn(move || {
+                for c in 0..per_thread {
+                    let s = (c + t * 7) % states.n;
+                    filter
+                        .filter(
+                            &states.z[s * DZ..(s + 1) * DZ],
+                            &states.u[s * DU..(s + 1) * DU],
+                            &Candidates::Uniform {
+                                k: 16,
+                                seed: c as u64,
+                            },
+                            alpha,
+                        )
+                        .unwrap();
+                }
+            });
+        }
     });
-    let out = Command::new(&python)
-        .arg(root.join("models/bench_filter_reference.py"))
-        .arg(dir)
-        .args([k.to_string(), CALLS.to_string(), tau.to_string()])
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {
-            let v: serde_json::Value = serde_json::from_slice(&o.stdout).ok()?;
-            Some(
-                v["seconds"]
-                    .as_array()?
-                    .iter()
-                    .filter_map(|x| x.as_f64())
-                    .collect(),
-            )
-        }
-        Ok(o) => {
-            eprintln!(
-                "the Python reference failed: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
-            None
-        }
-        Err(e) => {
-            eprintln!(
-                "no Python reference ({python}: {e}); run `make bench` or set OODTOOL_PYTHON"
-            );
-            None
-        }
-    }
+    (threads * per_thread) as f64 / t0.elapsed().as_secs_f64()
 }
 
 fn main() {
@@ -242,23 +248,8 @@ fn main() {
             continue;
         }
         let lib = registry.get(name).unwrap();
-        let bundle = Bundle::open(&dir, BundleOptions::default()).unwrap();
-        let spec = FitSpec {
-            config,
-            seed: 0,
-            train: train.view(n_train),
-            calibration: cal.view(cal.n),
-            alphas: &[alpha],
-        };
-        let filter = Filter::fit(
-            bundle,
-            lib,
-            spec,
-            &FilterOptions::with_plugin_dirs([&plugins]),
-        )
-        .unwrap();
-        let tau = filter.threshold(alpha).unwrap().tau;
-        // The same surrogate and dynamics, called directly.
+        // The same surrogate and dynamics, called directly; made first, so
+        // that each K's first filter call follows the open directly.
         let mut direct_config: serde_json::Value = serde_json::from_str(config).unwrap();
         direct_config["threads"] = 1.into();
         let mut direct = lib.create(&direct_config.to_string()).unwrap();
@@ -266,7 +257,27 @@ fn main() {
             .fit(&train.view(n_train), 0, &mut oodtool_sdk::NoProgress)
             .unwrap();
         let mut dynamics = Bundle::open(&dir, BundleOptions::default()).unwrap();
+        let open = || {
+            let bundle = Bundle::open(&dir, BundleOptions::default()).unwrap();
+            let spec = FitSpec {
+                config,
+                seed: 0,
+                train: train.view(n_train),
+                calibration: cal.view(cal.n),
+                alphas: &[alpha],
+            };
+            Filter::fit(
+                bundle,
+                lib,
+                spec,
+                &FilterOptions::with_plugin_dirs([&plugins]),
+            )
+            .unwrap()
+        };
         for k in [1usize, 16, 64] {
+            // A fresh filter per K: its first call is the first after open.
+            let filter = open();
+            let tau = filter.threshold(alpha).unwrap().tau;
             let mut filter_t = Vec::new();
             let mut dyn_t = Vec::new();
             let mut score_t = Vec::new();
@@ -298,10 +309,8 @@ fn main() {
                     direct.score(&t, &mut out).unwrap();
                     score_t.push(t0.elapsed().as_secs_f64());
                 }
-                if name == "knn" {
-                    if let Some(p) = python_reference(&dir, k, tau) {
-                        py_t.extend(p);
-                    }
+                if let Some(p) = python_steps(&dir, name, k, tau) {
+                    py_t.extend(p);
                 }
                 let _ = round;
             }
@@ -326,5 +335,19 @@ fn main() {
                 );
             }
         }
+        let shared = open();
+        let rates: Vec<String> = [1, 2, 4]
+            .iter()
+            .map(|&t| {
+                format!(
+                    "{t} thread(s) {:.0}/s",
+                    throughput(&shared, &states, t, alpha)
+                )
+            })
+            .collect();
+        println!(
+            "  {name:<8} K = 16, one shared filter: {}",
+            rates.join(", ")
+        );
     }
 }

@@ -15,11 +15,10 @@
 //! oodtool is faster). Run with `make bench`, or set OODTOOL_PYTHON to a
 //! Python with JAX and optax.
 
-use std::process::Command;
 use std::time::Instant;
 
 use oodtool_sdk::{NoProgress, PluginLibrary as Library, SurrogateInstance as Detector};
-use oodtool_tests::{profile_dir, registry_in, workspace_root, Set};
+use oodtool_tests::{profile_dir, registry_in, Set};
 
 const DZ: usize = 64;
 const DU: usize = 2;
@@ -35,20 +34,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn jax(args: &[String]) -> Option<f64> {
-    let root = workspace_root();
-    let python = std::env::var("OODTOOL_PYTHON").unwrap_or_else(|_| {
-        root.join("deps/pyenv/bin/python")
-            .to_string_lossy()
-            .into_owned()
-    });
-    Command::new(python)
-        .arg(root.join("models/bench_surrogates_reference.py"))
-        .args(args)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| serde_json::from_slice::<serde_json::Value>(&o.stdout).ok())
-        .and_then(|v| v["seconds"].as_f64())
+    oodtool_tests::python_reference("bench_surrogates_reference.py", args)?["seconds"].as_f64()
 }
 
 struct Case {

@@ -6,7 +6,6 @@
 //! Run with `make bench`, which sets up the Python environment; or set
 //! OODTOOL_PYTHON to a Python with onnxruntime and numpy.
 
-use std::process::Command;
 use std::time::Instant;
 
 use oodtool::world_model::{Bundle, BundleOptions};
@@ -98,33 +97,14 @@ fn main() {
         jacobian(&mut b);
     });
 
-    let python = std::env::var("OODTOOL_PYTHON").unwrap_or_else(|_| {
-        root.join("deps/pyenv/bin/python")
-            .to_string_lossy()
-            .into_owned()
-    });
-    let out = Command::new(&python)
-        .arg(root.join("models/bench_reference.py"))
-        .arg(&dir)
-        .arg(N.to_string())
-        .arg(REPEATS.to_string())
-        .output();
-    let reference = match out {
-        Ok(o) if o.status.success() => serde_json::from_slice::<serde_json::Value>(&o.stdout).ok(),
-        Ok(o) => {
-            eprintln!(
-                "the Python reference failed: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
-            None
-        }
-        Err(e) => {
-            eprintln!(
-                "no Python reference ({python}: {e}); run `make bench` or set OODTOOL_PYTHON"
-            );
-            None
-        }
-    };
+    let reference = oodtool_tests::python_reference(
+        "bench_reference.py",
+        &[
+            dir.to_string_lossy().into_owned(),
+            N.to_string(),
+            REPEATS.to_string(),
+        ],
+    );
     let rate = |secs: f64| N as f64 / secs;
     println!("world_model/mlp, {N} transitions, batch {BATCH}, 1 thread, median of {REPEATS}:");
     println!("  encode    oodtool {:>10.0} transitions/s", rate(enc_rust));

@@ -289,3 +289,41 @@ pub fn fitted_filter_on(
     )
     .expect("fit the filter in memory")
 }
+
+/// The Python the benchmarks' references run in: `OODTOOL_PYTHON`, or the
+/// environment `make bench` makes in `deps/pyenv`.
+pub fn bench_python() -> String {
+    std::env::var("OODTOOL_PYTHON").unwrap_or_else(|_| {
+        workspace_root()
+            .join("deps/pyenv/bin/python")
+            .to_string_lossy()
+            .into_owned()
+    })
+}
+
+/// Runs `models/<script>` with `args` in [`bench_python`] and parses the
+/// one JSON object it prints; `None`, with the reason on stderr, when the
+/// reference cannot run.
+pub fn python_reference(script: &str, args: &[String]) -> Option<serde_json::Value> {
+    let python = bench_python();
+    let out = Command::new(&python)
+        .arg(workspace_root().join("models").join(script))
+        .args(args)
+        .output();
+    match out {
+        Ok(o) if o.status.success() => serde_json::from_slice(&o.stdout).ok(),
+        Ok(o) => {
+            eprintln!(
+                "the Python reference {script} failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            None
+        }
+        Err(e) => {
+            eprintln!(
+                "no Python reference ({python}: {e}); run `make bench` or set OODTOOL_PYTHON"
+            );
+            None
+        }
+    }
+}

@@ -444,3 +444,77 @@ fn the_observer_reproduces_encode_step_by_step_on_the_rssm_fixture() {
     assert_eq!(row, z.nrows());
     assert!(checked > row);
 }
+
+/// The mlp fixture with a declared discrete control set, in `dir`.
+fn discrete_bundle(dir: &Path, set: serde_json::Value) -> std::path::PathBuf {
+    let out = dir.join("mlp-discrete");
+    std::fs::create_dir_all(&out).unwrap();
+    for e in std::fs::read_dir(model_fixture("mlp")).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), out.join(e.file_name())).unwrap();
+    }
+    let path = out.join("bundle.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    m["control"]["discrete"] = set;
+    std::fs::write(&path, m.to_string()).unwrap();
+    out
+}
+
+#[test]
+fn a_declared_discrete_control_set_is_enumerated() {
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = discrete_bundle(dir.path(), serde_json::json!([[-1, 0], [0, 0], [1, 0.5]]));
+    let (set, episode) = encoded_fixture("mlp");
+    let (train, cal) = split_by_episode(&set, &episode);
+    let dirs = [profile_dir()];
+    let registry = oodtool_tests::registry_in(&[dirs[0].as_path()]);
+    let f = Filter::fit(
+        Bundle::open(&bundle, BundleOptions::default()).unwrap(),
+        registry.get("knn").unwrap(),
+        oodtool::filter::FitSpec {
+            config: r#"{"k": 5}"#,
+            seed: 0,
+            train: train.view(),
+            calibration: cal.view(),
+            alphas: &[alpha()],
+        },
+        &oodtool::FilterOptions::with_plugin_dirs([&dirs[0]]),
+    )
+    .unwrap();
+    let z = &set.z[..set.dz];
+    let d = f
+        .filter(z, &[5.0, 0.0], &Candidates::Discrete, alpha())
+        .unwrap();
+    assert_eq!(d.candidates, vec![-1.0, 0.0, 0.0, 0.0, 1.0, 0.5]);
+    assert!(d.warnings.contains(&Warning::ControlOutOfBounds {
+        state: 0,
+        candidate: None
+    }));
+    let e = f
+        .filter(
+            z,
+            &[0.0, 0.0],
+            &Candidates::Uniform { k: 4, seed: 0 },
+            alpha(),
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("discrete"), "{e}");
+
+    for (i, (bad, needle)) in [
+        (
+            serde_json::json!([[0, 0, 0]]),
+            "`control.discrete[0]` has 3 values",
+        ),
+        (serde_json::json!([[0, 0], [2, 0]]), "`control.discrete[1]`"),
+        (serde_json::json!([]), "empty"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let b = discrete_bundle(&dir.path().join(i.to_string()), bad);
+        let e = Bundle::open(&b, BundleOptions::default()).err().unwrap();
+        let msg = e.to_string();
+        assert!(msg.contains("bundle.json") && msg.contains(needle), "{msg}");
+    }
+}

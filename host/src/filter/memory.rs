@@ -121,3 +121,21 @@ impl Filter {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use ndarray::Array2;
+
+    #[test]
+    fn ndarray_views_become_transitions_only_in_row_major_layout() {
+        let z = Array2::from_shape_fn((3, 2), |(i, j)| (i * 2 + j) as f32);
+        let u = Array2::from_elem((3, 1), 0.5f32);
+        let t = super::transitions(z.view(), u.view(), z.view()).unwrap();
+        assert_eq!((t.len(), t.dz(), t.du()), (3, 2, 1));
+        assert_eq!(t.z_row(2), &[4.0, 5.0]);
+        let zt = z.t().as_standard_layout().into_owned();
+        let e = super::transitions(zt.t(), u.view(), z.view()).unwrap_err();
+        assert!(e.to_string().contains("as_standard_layout"), "{e}");
+        assert!(super::transitions(z.view(), u.slice(ndarray::s![..2, ..]), z.view()).is_err());
+    }
+}

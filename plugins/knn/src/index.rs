@@ -5,17 +5,76 @@ use oodtool_sdk::PluginError;
 use crate::{IndexKind, KnnConfig};
 
 pub enum KnnIndex {
-    Flat(FlatIndexImpl),
+    /// An inner-product index over [y, -||y||^2 / 2], queried with [x, 1]:
+    /// x.y - ||y||^2 / 2 is largest where ||x - y||^2 is smallest, and
+    /// ||x - y||^2 = ||x||^2 - 2 (x.y - ||y||^2 / 2). FAISS's L2 matrix
+    /// product recomputes every reference norm on every search (a pass over
+    /// the whole set, and a buffer of n floats per call); here they are
+    /// computed once, at build.
+    Flat {
+        index: FlatIndexImpl,
+        dz: usize,
+    },
     Ivf(IVFFlatIndexImpl),
 }
 
-extern "C" {
-    // libgomp and OpenBLAS, which the static FAISS build links.
-    fn omp_set_num_threads(n: std::os::raw::c_int);
-    fn openblas_set_num_threads(n: std::os::raw::c_int);
+/// Rows [v, -||v||^2 / 2].
+fn augmented_reference(data: &[f32], dz: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(data.len() / dz.max(1) * (dz + 1));
+    for row in data.chunks_exact(dz) {
+        out.extend_from_slice(row);
+        out.push(-0.5 * row.iter().map(|v| v * v).sum::<f32>());
+    }
+    out
 }
 
-/// FAISS searches fewer than 20 queries in OpenMP loops, and more through
+extern "C" {
+    // libgomp, which the static FAISS build links, and FAISS's own C API.
+    fn omp_set_num_threads(n: std::os::raw::c_int);
+    fn faiss_set_distance_compute_blas_threshold(value: std::os::raw::c_int);
+}
+
+type SetThreads = unsafe extern "C" fn(std::os::raw::c_int);
+
+/// OpenBLAS's thread setter, when the BLAS that FAISS links is OpenBLAS
+/// (Debian's libblas.so.3 alternative forwards to libopenblas.so.0). It is
+/// looked up at run time: another BLAS has no such function, and nothing
+/// links libopenblas by name.
+fn openblas_set_num_threads() -> Option<SetThreads> {
+    static SETTER: std::sync::OnceLock<Option<SetThreads>> = std::sync::OnceLock::new();
+    *SETTER.get_or_init(|| {
+        // SAFETY: RTLD_NOLOAD only returns a library that is already
+        // loaded, and the symbol, if present, has this C signature.
+        unsafe {
+            let lib = libc::dlopen(
+                c"libopenblas.so.0".as_ptr(),
+                libc::RTLD_NOW | libc::RTLD_NOLOAD,
+            );
+            if lib.is_null() {
+                return None;
+            }
+            let f = libc::dlsym(lib, c"openblas_set_num_threads".as_ptr());
+            (!f.is_null()).then(|| std::mem::transmute::<*mut libc::c_void, SetThreads>(f))
+        }
+    })
+}
+
+/// FAISS scans the whole reference set once per query for batches under
+/// its BLAS threshold (20 by default), and once per batch through one
+/// matrix product above it. A planner's step (a reference and K candidates)
+/// is such a small batch: measured on 100k references of Dz = 64, the
+/// product wins from 4 queries on (17 queries: 8.5 ms against 24 ms), and
+/// the scan below (2 queries: 2.6-3.5 ms against 5.4 ms).
+const BLAS_FROM: std::os::raw::c_int = 4;
+
+/// The setting is global to this plugin's copy of FAISS, which it links
+/// statically.
+fn one_pass_per_batch() {
+    // SAFETY: sets an integer in FAISS's global settings.
+    unsafe { faiss_set_distance_compute_blas_threshold(BLAS_FROM) };
+}
+
+/// FAISS searches small batches in OpenMP loops, and larger ones through
 /// BLAS. OpenMP's count is per calling thread; OpenBLAS's is global, and
 /// its pool, once woken, spins for a while after each call, which one
 /// thread avoids altogether.
@@ -25,7 +84,9 @@ fn set_threads(threads: usize) {
         // SAFETY: each sets an integer in the library's thread settings.
         unsafe {
             omp_set_num_threads(n);
-            openblas_set_num_threads(n);
+            if let Some(set) = openblas_set_num_threads() {
+                set(n);
+            }
         }
     }
 }
@@ -42,11 +103,14 @@ impl KnnIndex {
         data: &[f32],
     ) -> Result<Self, PluginError> {
         let d = u32::try_from(dz).map_err(|_| PluginError::data("latent dimension too large"))?;
+        one_pass_per_batch();
         match config.index {
             IndexKind::Flat => {
-                let mut index = FlatIndexImpl::new_l2(d).map_err(faiss_err)?;
-                index.add(data).map_err(faiss_err)?;
-                Ok(KnnIndex::Flat(index))
+                let mut index = FlatIndexImpl::new_ip(d + 1).map_err(faiss_err)?;
+                index
+                    .add(&augmented_reference(data, dz))
+                    .map_err(faiss_err)?;
+                Ok(KnnIndex::Flat { index, dz })
             }
             IndexKind::Ivf => {
                 let nlist = if config.nlist == 0 {
@@ -83,19 +147,47 @@ impl KnnIndex {
         labels: &mut Vec<i64>,
     ) -> Result<(), PluginError> {
         set_threads(threads);
-        let result = match self {
-            KnnIndex::Flat(i) => i.search(queries, k),
-            KnnIndex::Ivf(i) => i.search(queries, k),
-        }
-        .map_err(|e| PluginError::score(format!("FAISS search: {e}")))?;
+        let err = |e: faiss::error::Error| PluginError::score(format!("FAISS search: {e}"));
         out.clear();
-        out.extend(result.distances.iter().zip(&result.labels).map(|(&d, l)| {
-            if l.is_none() {
-                f32::INFINITY
-            } else {
-                d
+        let result = match self {
+            KnnIndex::Flat { index, dz } => {
+                let dz = *dz;
+                let mut augmented = Vec::with_capacity(queries.len() / dz.max(1) * (dz + 1));
+                for q in queries.chunks_exact(dz) {
+                    augmented.extend_from_slice(q);
+                    augmented.push(1.0);
+                }
+                let result = index.search(&augmented, k).map_err(err)?;
+                for (i, q) in queries.chunks_exact(dz).enumerate() {
+                    let norm: f32 = q.iter().map(|v| v * v).sum();
+                    let row = i * k..(i + 1) * k;
+                    out.extend(
+                        result.distances[row.clone()]
+                            .iter()
+                            .zip(&result.labels[row])
+                            .map(|(&ip, l)| {
+                                if l.is_none() {
+                                    f32::INFINITY
+                                } else {
+                                    (norm - 2.0 * ip).max(0.0)
+                                }
+                            }),
+                    );
+                }
+                result
             }
-        }));
+            KnnIndex::Ivf(i) => {
+                let result = i.search(queries, k).map_err(err)?;
+                out.extend(result.distances.iter().zip(&result.labels).map(|(&d, l)| {
+                    if l.is_none() {
+                        f32::INFINITY
+                    } else {
+                        d
+                    }
+                }));
+                result
+            }
+        };
         labels.clear();
         labels.extend(
             result
