@@ -8,11 +8,12 @@ use oodtool::{Alpha, DiscoveryOptions, Filter};
 
 use super::{progress::Bars, PluginArgs};
 
-/// Replay a logged episode file through the safety filter, open loop, to
-/// audit it before deploying it: at each step the logged control is the
-/// reference, and the filter keeps it when its transition scores at or
-/// below tau, or names the lowest-scoring candidate. Decisions never change
-/// the log.
+/// Replay logged episodes through the safety filter, open loop, to audit it
+/// before deploying it.
+///
+/// At each step the logged control is the reference: the filter keeps it
+/// when its transition scores at or below tau, or names the lowest-scoring
+/// candidate. Decisions never change the log.
 ///
 /// The log is latent (`z` [N, Dz], `u` [N, Du], optional `episode`) or
 /// observations as `oodtool encode` takes them (one array per manifest
