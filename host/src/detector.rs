@@ -41,6 +41,21 @@ pub struct CalibrationRecord {
     pub alphas: Vec<f64>,
     /// One score per calibration transition, in data order.
     pub scores: Vec<f32>,
+    /// sha256 of the plugin config the scores were made under (every key
+    /// but `threads`, which does not change a score); a detector whose
+    /// config no longer matches must be recalibrated. Absent in detectors
+    /// calibrated before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config_sha256: Option<String>,
+}
+
+/// The hash [`CalibrationRecord::config_sha256`] records.
+pub fn config_sha256(config: &serde_json::Value) -> String {
+    let mut c = config.clone();
+    if let Some(map) = c.as_object_mut() {
+        map.remove("threads");
+    }
+    crate::fileio::sha256_bytes(c.to_string().as_bytes())
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -68,6 +83,31 @@ impl Meta {
             .as_ref()
             .map(|c| Calibration::new(&c.scores))
             .transpose()
+    }
+
+    /// Refuses a calibration made under another plugin config than the one
+    /// `detector.json` now holds: its scores, and so its thresholds, would
+    /// belong to another detector.
+    pub fn check_calibration(&self, dir: &Path) -> Result<()> {
+        let Some(recorded) = self
+            .calibration
+            .as_ref()
+            .and_then(|c| c.config_sha256.as_ref())
+        else {
+            return Ok(());
+        };
+        if *recorded != config_sha256(&self.config) {
+            return Err(Error::input(
+                meta_path(dir),
+                format!(
+                    "the plugin config was changed after calibration (config sha256 {}, calibrated under {recorded}): \
+                     the calibration scores belong to the old config; run `oodtool calibrate --detector {}` again",
+                    config_sha256(&self.config),
+                    dir.display()
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Thresholds for each alpha of the last calibrate call.

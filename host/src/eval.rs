@@ -52,6 +52,7 @@ pub fn evaluate(
     report: &dyn Report,
 ) -> Result<EvalReport> {
     let mut det = Detector::open(dir, registry)?;
+    det.meta.check_calibration(dir)?;
     loader.check_detector(&det.meta, dir)?;
     let mut score = |set: &TransitionSet| {
         set.require_dims(det.meta.dz, det.meta.du, "the detector")?;

@@ -138,10 +138,27 @@ pub struct Calibrated {
     pub version_note: Option<String>,
 }
 
+/// The threshold at an alpha whose rank k exceeds the n calibration
+/// scores is +inf: that detector rejects nothing there.
+pub fn infinite_threshold_error(t: &Threshold, flag: &str) -> Error {
+    Error::Usage(format!(
+        "at alpha {} the threshold is +inf: rank k = {} exceeds the n = {} calibration scores, so nothing would ever be rejected; \
+         calibrate on at least {} transitions, or pass {flag} to accept a detector that cannot reject at this alpha",
+        t.alpha,
+        t.k,
+        t.n,
+        (1.0 / t.alpha.get()).ceil() as usize - 1
+    ))
+}
+
+/// Calibrates the detector in `dir` on `data`. An alpha whose threshold
+/// comes out +inf is refused, and nothing is written, unless
+/// `allow_infinite_threshold`.
 pub fn calibrate(
     dir: &Path,
     data: &Path,
     alphas: &[Alpha],
+    allow_infinite_threshold: bool,
     loader: &mut Loader,
     registry: &Registry,
     report: &dyn Report,
@@ -165,12 +182,19 @@ pub fn calibrate(
         )));
     }
     let cal = Calibration::new(&scored.scores)?;
-    let thresholds = alphas.iter().map(|&a| cal.threshold(a)).collect();
+    let thresholds: Vec<Threshold> = alphas.iter().map(|&a| cal.threshold(a)).collect();
+    if let Some(t) = thresholds
+        .iter()
+        .find(|t| t.is_infinite() && !allow_infinite_threshold)
+    {
+        return Err(infinite_threshold_error(t, "--allow-infinite-threshold"));
+    }
     let replaced = det.meta.calibration.is_some();
     det.meta.calibration = Some(CalibrationRecord {
         data: data_record(data, set.n)?,
         alphas: alphas.iter().map(|a| a.get()).collect(),
         scores: scored.scores,
+        config_sha256: Some(detector::config_sha256(&det.meta.config)),
     });
     detector::write_meta(dir, &det.meta)?;
     Ok(Calibrated {

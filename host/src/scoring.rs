@@ -144,18 +144,29 @@ pub struct ScoreTable {
 }
 
 /// Scores a transition file with a detector; rows with non-finite values or
-/// that the plugin fails on come out OOD with score +inf and p-value 0.
+/// that the plugin fails on come out OOD with score +inf and p-value 0. A
+/// threshold of +inf at the alpha used is refused unless
+/// `allow_infinite_threshold`, and so is a calibration made under another
+/// config.
 pub fn score_file(
     dir: &std::path::Path,
     data: &std::path::Path,
     alpha: Option<crate::Alpha>,
+    allow_infinite_threshold: bool,
     loader: &mut crate::source::Loader,
     registry: &crate::Registry,
     report: &dyn Report,
 ) -> crate::Result<ScoreTable> {
     let mut det = crate::Detector::open(dir, registry)?;
     loader.check_detector(&det.meta, dir)?;
+    det.meta.check_calibration(dir)?;
     let threshold = det.threshold(alpha)?;
+    if let Some(t) = threshold.filter(|t| t.is_infinite() && !allow_infinite_threshold) {
+        return Err(crate::fit::infinite_threshold_error(
+            &t,
+            "--allow-infinite-threshold",
+        ));
+    }
     if alpha.is_some() && threshold.is_none() {
         return Err(crate::Error::Usage(format!(
             "--alpha needs a calibrated detector; run `oodtool calibrate --detector {}` first",

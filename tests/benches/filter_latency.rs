@@ -7,8 +7,9 @@
 //!
 //! Reports median and p99, the first call after open against the median,
 //! the library/Python ratio of medians with a bootstrap interval, and the
-//! per-call overhead: the filter's median minus the medians of the same
-//! dynamics run and surrogate call made directly, interleaved with it.
+//! per-call overhead: the median over calls of the filter's time minus the
+//! time of the same dynamics run and surrogate call made directly beside
+//! it (the two in alternating order).
 //!
 //! Run with `make bench` (release plugins and the Python environment), or
 //! `cargo bench -p oodtool-tests --bench filter_latency -- knn` for one
@@ -257,6 +258,7 @@ fn main() {
             .fit(&train.view(n_train), 0, &mut oodtool_sdk::NoProgress)
             .unwrap();
         let mut dynamics = Bundle::open(&dir, BundleOptions::default()).unwrap();
+        let control = dynamics.manifest.control.clone();
         let open = || {
             let bundle = Bundle::open(&dir, BundleOptions::default()).unwrap();
             let spec = FitSpec {
@@ -279,8 +281,7 @@ fn main() {
             let filter = open();
             let tau = filter.threshold(alpha).unwrap().tau;
             let mut filter_t = Vec::new();
-            let mut dyn_t = Vec::new();
-            let mut score_t = Vec::new();
+            let mut overhead_t = Vec::new();
             let mut py_t = Vec::new();
             let mut first = None;
             for round in 0..ROUNDS {
@@ -288,26 +289,42 @@ fn main() {
                     let s = c % states.n;
                     let z = &states.z[s * DZ..(s + 1) * DZ];
                     let u = &states.u[s * DU..(s + 1) * DU];
-                    let t0 = Instant::now();
-                    let d = filter
-                        .filter(z, u, &Candidates::Uniform { k, seed: c as u64 }, alpha)
-                        .unwrap();
-                    let dt = t0.elapsed().as_secs_f64();
+                    let seed = c as u64;
+                    // The candidates the filter draws, for the direct calls.
+                    let zs: Vec<f32> = z.iter().copied().cycle().take((k + 1) * DZ).collect();
+                    let mut us = u.to_vec();
+                    us.extend(oodtool::filter::uniform(&control, k, seed, 0));
+                    let through_filter = || {
+                        let t0 = Instant::now();
+                        filter
+                            .filter(z, u, &Candidates::Uniform { k, seed }, alpha)
+                            .unwrap();
+                        t0.elapsed().as_secs_f64()
+                    };
+                    let mut direct_calls = || {
+                        let t0 = Instant::now();
+                        let zp = dynamics.predict(k + 1, &zs, &us).unwrap();
+                        let t_dyn = t0.elapsed().as_secs_f64();
+                        let t = Transitions::new(k + 1, DZ, DU, &zs, &us, &zp).unwrap();
+                        let mut out = vec![0.0f32; k + 1];
+                        let t0 = Instant::now();
+                        direct.score(&t, &mut out).unwrap();
+                        (t_dyn, t0.elapsed().as_secs_f64())
+                    };
+                    // Alternate which goes first, so that neither inherits
+                    // the other's warm caches every time.
+                    let (dt, (t_dyn, t_score)) = if c % 2 == 0 {
+                        let dt = through_filter();
+                        (dt, direct_calls())
+                    } else {
+                        let d = direct_calls();
+                        (through_filter(), d)
+                    };
                     if first.is_none() {
                         first = Some(dt);
                     }
                     filter_t.push(dt);
-                    let zs: Vec<f32> = z.iter().copied().cycle().take((k + 1) * DZ).collect();
-                    let mut us = u.to_vec();
-                    us.extend_from_slice(&d.candidates);
-                    let t0 = Instant::now();
-                    let zp = dynamics.predict(k + 1, &zs, &us).unwrap();
-                    dyn_t.push(t0.elapsed().as_secs_f64());
-                    let t = Transitions::new(k + 1, DZ, DU, &zs, &us, &zp).unwrap();
-                    let mut out = vec![0.0f32; k + 1];
-                    let t0 = Instant::now();
-                    direct.score(&t, &mut out).unwrap();
-                    score_t.push(t0.elapsed().as_secs_f64());
+                    overhead_t.push(dt - t_dyn - t_score);
                 }
                 if let Some(p) = python_steps(&dir, name, k, tau) {
                     py_t.extend(p);
@@ -315,7 +332,7 @@ fn main() {
                 let _ = round;
             }
             let med = quantile(&filter_t, 0.5);
-            let overhead = med - quantile(&dyn_t, 0.5) - quantile(&score_t, 0.5);
+            let overhead = quantile(&overhead_t, 0.5);
             print!(
                 "  {name:<8} K = {k:>2}: median {:>8.1} us  p99 {:>8.1} us  first/median {:.2}  overhead {:>6.1} us",
                 med * 1e6,

@@ -518,3 +518,47 @@ fn a_declared_discrete_control_set_is_enumerated() {
         assert!(msg.contains("bundle.json") && msg.contains(needle), "{msg}");
     }
 }
+
+#[test]
+fn a_filter_that_could_never_reject_is_refused_unless_allowed() {
+    let (set, episode) = encoded_fixture("mlp");
+    let (train, cal) = split_by_episode(&set, &episode);
+    let cal = cal.rows(&[0, 1, 2, 3, 4]);
+    let dirs = [profile_dir()];
+    let registry = oodtool_tests::registry_in(&[dirs[0].as_path()]);
+    let fit = |allow: bool| {
+        let mut options = oodtool::FilterOptions::with_plugin_dirs([&dirs[0]]);
+        options.allow_infinite_threshold = allow;
+        Filter::fit(
+            Bundle::open(&model_fixture("mlp"), BundleOptions::default()).unwrap(),
+            registry.get("knn").unwrap(),
+            oodtool::filter::FitSpec {
+                config: r#"{"k": 5}"#,
+                seed: 0,
+                train: train.view(),
+                calibration: cal.view(),
+                alphas: &[Alpha::new(0.05).unwrap()],
+            },
+            &options,
+        )
+    };
+    let e = fit(false).err().unwrap();
+    assert!(
+        e.to_string().contains("+inf") && e.to_string().contains("allow_infinite_threshold"),
+        "{e}"
+    );
+    let f = fit(true).unwrap();
+    let far: Vec<f32> = set.z[..set.dz].iter().map(|v| v + 40.0).collect();
+    let d = f
+        .filter(
+            &far,
+            &[0.0, 0.0],
+            &Candidates::Uniform { k: 4, seed: 0 },
+            Alpha::new(0.05).unwrap(),
+        )
+        .unwrap();
+    assert!(
+        !d.reference_rejected,
+        "tau = +inf keeps everything: why it takes a flag"
+    );
+}

@@ -101,6 +101,7 @@ impl Filter {
                 ),
             ));
         };
+        meta.check_calibration(detector_dir)?;
         let bundle = Bundle::open(
             bundle_dir,
             BundleOptions {
@@ -184,15 +185,10 @@ impl Filter {
             .iter()
             .find(|t| t.is_infinite() && !options.allow_infinite_threshold)
         {
-            return Err(Error::Usage(format!(
-                "at alpha {} the threshold is +inf ({} calibration scores are too few: rank {} > {}), \
-                 so the filter could never reject a control; calibrate on at least {} transitions, or set allow_infinite_threshold",
-                t.alpha,
-                t.n,
-                t.k,
-                t.n,
-                (1.0 / t.alpha.get()).ceil() as usize - 1
-            )));
+            return Err(crate::fit::infinite_threshold_error(
+                t,
+                "allow_infinite_threshold",
+            ));
         }
         notes.extend(warm::warm_up(
             &mut bundle,

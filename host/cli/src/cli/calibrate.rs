@@ -24,6 +24,12 @@ pub struct CalibrateArgs {
     /// Miscoverage level in (0, 1), repeatable; the first is the default for `score`.
     #[arg(long, required = true)]
     pub alpha: Vec<Alpha>,
+    /// Write the calibration even when an alpha's threshold is +inf (fewer
+    /// than 1/alpha - 1 calibration transitions). Risk: at that alpha the
+    /// detector rejects nothing, so every transition reads as safe;
+    /// `score` and the filter refuse such an alpha without the same flag.
+    #[arg(long)]
+    pub allow_infinite_threshold: bool,
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -35,6 +41,7 @@ pub fn run(args: CalibrateArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.detector,
         &args.data,
         &args.alpha,
+        args.allow_infinite_threshold,
         &mut args.model.loader()?,
         &plugins.registry(),
         &Bars::new(),
@@ -44,7 +51,7 @@ pub fn run(args: CalibrateArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     }
     for t in result.thresholds.iter().filter(|t| t.is_infinite()) {
         eprintln!(
-            "warning: alpha = {} needs rank k = {} but only n = {} calibration scores exist: the threshold is +inf (nothing is rejected); use at least {} calibration transitions",
+            "warning: alpha = {} needs rank k = {} but only n = {} calibration scores exist: the threshold is +inf (nothing is rejected at this alpha; written because of --allow-infinite-threshold); use at least {} calibration transitions",
             t.alpha,
             t.k,
             t.n,

@@ -59,6 +59,10 @@ pub struct FilterArgs {
     /// world-model hash to check against --model.
     #[arg(long)]
     pub allow_unbound_detector: bool,
+    /// Accept a calibrated alpha whose threshold is +inf. Risk: the filter
+    /// then keeps every reference control at that alpha.
+    #[arg(long)]
+    pub allow_infinite_threshold: bool,
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
 }
@@ -77,6 +81,7 @@ pub fn run(args: FilterArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         },
         allow_world_writable: plugins.allow_world_writable,
         allow_unbound_detector: args.allow_unbound_detector,
+        allow_infinite_threshold: args.allow_infinite_threshold,
         ..FilterOptions::with_plugin_dirs(Vec::<PathBuf>::new())
     };
     let filter = Filter::open(&args.model, &args.detector, &options)?;

@@ -24,6 +24,11 @@ pub struct ScoreArgs {
     pub alpha: Option<Alpha>,
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
+    /// Score at an alpha whose threshold is +inf (calibrated with
+    /// --allow-infinite-threshold). Risk: no row is marked OOD at that
+    /// alpha, whatever its score.
+    #[arg(long)]
+    pub allow_infinite_threshold: bool,
     #[command(flatten)]
     pub model: super::ModelArg,
 }
@@ -34,6 +39,7 @@ pub fn run(args: ScoreArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.detector,
         &args.data,
         args.alpha,
+        args.allow_infinite_threshold,
         &mut args.model.loader()?,
         &plugins.registry(),
         &Bars::new(),
