@@ -168,6 +168,18 @@ pub fn calibrate(
     }
     let mut det = Detector::open(dir, registry)?;
     loader.check_detector(&det.meta, dir)?;
+    // A calibration point that is also a reference point scores low (for
+    // kNN, its own distance is zero), so tau comes out biased low and more
+    // than alpha of new in-distribution transitions are rejected.
+    if sha256_file(data)? == det.meta.train.sha256 {
+        return Err(Error::input(
+            data,
+            format!(
+                "this is the training file the detector was fitted on (same sha256): its scores are biased low \
+                 and the threshold would reject more than alpha; calibrate on a disjoint split (`oodtool split --by episode`)"
+            ),
+        ));
+    }
     let set = loader.load(data, report)?;
     set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
     set.require_finite()?;

@@ -153,3 +153,36 @@ fn editing_the_config_invalidates_the_calibration() {
     ok(d, &cal);
     ok(d, &score);
 }
+
+#[test]
+fn calibrating_on_the_training_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    setup(d, 100);
+    let cal = [
+        "calibrate",
+        "--detector",
+        "det",
+        "--data",
+        "train.npz",
+        "--alpha",
+        "0.1",
+    ];
+    refused(d, &cal, "training file");
+    assert!(meta(d)["calibration"].is_null(), "nothing written");
+    // A copy under another name is the same file.
+    fs::copy(d.join("train.npz"), d.join("copy.npz")).unwrap();
+    refused(
+        d,
+        &[
+            "calibrate",
+            "--detector",
+            "det",
+            "--data",
+            "copy.npz",
+            "--alpha",
+            "0.1",
+        ],
+        "training file",
+    );
+}

@@ -81,3 +81,25 @@ fn knn_separates_a_shifted_set() {
     println!("kNN AUROC on the shifted set: {a:.4}");
     assert!(a > 0.97, "AUROC {a}");
 }
+
+/// Why `calibrate` refuses the training file: calibration scores of
+/// reference points are biased low (each is its own nearest neighbour), so
+/// tau drops and new in-distribution transitions are rejected more often
+/// than alpha.
+#[test]
+fn calibrating_on_training_rows_rejects_more_than_alpha() {
+    let mut inst = knn();
+    let train = Set::gaussian(3000, 4, 2, 0.0, 10);
+    let on_train = scores(&mut inst, &train.rows(&(0..1000).collect::<Vec<_>>()));
+    let fresh = scores(&mut inst, &Set::gaussian(1000, 4, 2, 0.0, 11));
+    let test = scores(&mut inst, &Set::gaussian(20000, 4, 2, 0.0, 12));
+    let alpha = Alpha::new(0.1).unwrap();
+    let frr = |cal: &[f32]| {
+        let t = Calibration::new(cal).unwrap().threshold(alpha);
+        test.iter().filter(|&&s| t.is_ood(s)).count() as f64 / test.len() as f64
+    };
+    let (biased, sound) = (frr(&on_train), frr(&fresh));
+    println!("false-rejection rate at alpha 0.1: calibrated on training rows {biased:.4}, on fresh rows {sound:.4}");
+    assert!(sound <= 0.1 + 0.02, "{sound}");
+    assert!(biased > 0.1 + 0.02, "{biased}");
+}

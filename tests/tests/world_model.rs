@@ -469,6 +469,9 @@ fn detectors_fitted_through_a_bundle_are_bound_to_it() {
     assert_eq!(meta["model_sha256"], sha.as_str());
     assert_eq!(meta["train"]["n"], 168);
     assert!(ok(&["inspect", "det"]).contains(&format!("bound to world-model bundle sha256 {sha}")));
+    // Calibrated on other observations than the training file (which is
+    // refused), encoded through the same bundle.
+    let other = linear.join("obs.npz");
     ok(&[
         "calibrate",
         "--detector",
@@ -476,7 +479,7 @@ fn detectors_fitted_through_a_bundle_are_bound_to_it() {
         "--model",
         m,
         "--data",
-        o,
+        other.to_str().unwrap(),
         "--alpha",
         "0.1",
     ]);
