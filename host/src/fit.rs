@@ -174,10 +174,8 @@ pub fn calibrate(
     if sha256_file(data)? == det.meta.train.sha256 {
         return Err(Error::input(
             data,
-            format!(
-                "this is the training file the detector was fitted on (same sha256): its scores are biased low \
-                 and the threshold would reject more than alpha; calibrate on a disjoint split (`oodtool split --by episode`)"
-            ),
+            "this is the training file the detector was fitted on (same sha256): its scores are biased low \
+             and the threshold would reject more than alpha; calibrate on a disjoint split (`oodtool split --by episode`)",
         ));
     }
     let set = loader.load(data, report)?;
