@@ -60,6 +60,12 @@ impl Threshold {
         self.tau.is_infinite()
     }
 
+    /// The fewest calibration scores that give this alpha a finite
+    /// threshold: k <= n holds from n = ceil(1/alpha) - 1 on.
+    pub fn min_calibration(&self) -> usize {
+        (1.0 / self.alpha.get()).ceil() as usize - 1
+    }
+
     /// A transition is OOD when its score exceeds tau, or when it could not
     /// be scored (a NaN compares as OOD).
     pub fn is_ood(&self, score: f32) -> bool {

@@ -90,12 +90,7 @@ impl TransitionSet {
 
     /// True for each row with a NaN or infinite value in `z`, `u` or `z_pred`.
     pub fn nonfinite_rows(&self) -> Vec<bool> {
-        let t = self.view();
-        (0..self.n)
-            .map(|i| {
-                !(t.z_row(i).iter().chain(t.u_row(i)).chain(t.z_pred_row(i))).all(|v| v.is_finite())
-            })
-            .collect()
+        crate::scoring::nonfinite_rows(&self.view())
     }
 
     /// Refuses the set if any value is NaN or infinite, naming the first one.

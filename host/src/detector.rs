@@ -96,13 +96,13 @@ impl Meta {
         else {
             return Ok(());
         };
-        if *recorded != config_sha256(&self.config) {
+        let current = config_sha256(&self.config);
+        if *recorded != current {
             return Err(Error::input(
                 meta_path(dir),
                 format!(
-                    "the plugin config was changed after calibration (config sha256 {}, calibrated under {recorded}): \
+                    "the plugin config was changed after calibration (config sha256 {current}, calibrated under {recorded}): \
                      the calibration scores belong to the old config; run `oodtool calibrate --detector {}` again",
-                    config_sha256(&self.config),
                     dir.display()
                 ),
             ));

@@ -55,14 +55,18 @@ pub fn read_config_file(path: &Path) -> Result<serde_json::Map<String, serde_jso
 }
 
 fn data_record(path: &Path, n: usize) -> Result<DataRecord> {
-    Ok(DataRecord {
+    Ok(data_record_with(path, sha256_file(path)?, n))
+}
+
+fn data_record_with(path: &Path, sha256: String, n: usize) -> DataRecord {
+    DataRecord {
         file: path
             .file_name()
             .map(|f| f.to_string_lossy().into_owned())
             .unwrap_or_default(),
-        sha256: sha256_file(path)?,
+        sha256,
         n,
-    })
+    }
 }
 
 pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result<Meta> {
@@ -147,7 +151,7 @@ pub fn infinite_threshold_error(t: &Threshold, flag: &str) -> Error {
         t.alpha,
         t.k,
         t.n,
-        (1.0 / t.alpha.get()).ceil() as usize - 1
+        t.min_calibration()
     ))
 }
 
@@ -171,7 +175,8 @@ pub fn calibrate(
     // A calibration point that is also a reference point scores low (for
     // kNN, its own distance is zero), so tau comes out biased low and more
     // than alpha of new in-distribution transitions are rejected.
-    if sha256_file(data)? == det.meta.train.sha256 {
+    let data_sha256 = sha256_file(data)?;
+    if data_sha256 == det.meta.train.sha256 {
         return Err(Error::input(
             data,
             "this is the training file the detector was fitted on (same sha256): its scores are biased low \
@@ -201,7 +206,7 @@ pub fn calibrate(
     }
     let replaced = det.meta.calibration.is_some();
     det.meta.calibration = Some(CalibrationRecord {
-        data: data_record(data, set.n)?,
+        data: data_record_with(data, data_sha256, set.n),
         alphas: alphas.iter().map(|a| a.get()).collect(),
         scores: scored.scores,
         config_sha256: Some(detector::config_sha256(&det.meta.config)),

@@ -60,6 +60,16 @@ impl Batch {
     }
 }
 
+/// True for each row with a NaN or infinite value in `z`, `u` or `z_pred`:
+/// the rows `score_all` must not send to the plugin.
+pub fn nonfinite_rows(t: &Transitions<'_>) -> Vec<bool> {
+    (0..t.len())
+        .map(|i| {
+            !(t.z_row(i).iter().chain(t.u_row(i)).chain(t.z_pred_row(i))).all(|v| v.is_finite())
+        })
+        .collect()
+}
+
 /// Scores every row of `data`; rows whose `skip` flag is set (non-finite
 /// inputs) are not sent to the plugin.
 pub fn score_all(

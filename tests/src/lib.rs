@@ -93,9 +93,9 @@ pub fn stderr(o: &Output) -> String {
 }
 
 /// The plugins in `dirs` only: no environment, user or executable folders.
-pub fn registry_in(dirs: &[&Path]) -> oodtool::Registry {
+pub fn registry_in<P: AsRef<Path>>(dirs: &[P]) -> oodtool::Registry {
     oodtool::Registry::discover(&oodtool::DiscoveryOptions {
-        plugin_dirs: dirs.iter().map(|d| d.to_path_buf()).collect(),
+        plugin_dirs: dirs.iter().map(|d| d.as_ref().to_path_buf()).collect(),
         env_path: Some(String::new()),
         skip_user_dir: true,
         skip_exe_dir: true,
@@ -243,11 +243,11 @@ pub fn split_by_episode(set: &Set, episode: &[i64]) -> (Set, Set) {
 }
 
 /// A filter fitted in memory on the fixture's encoded observations.
-pub fn fitted_filter(
+pub fn fitted_filter<P: AsRef<Path>>(
     bundle: &str,
     plugin: &str,
     config: &str,
-    dirs: &[&Path],
+    dirs: &[P],
     alphas: &[f64],
 ) -> oodtool::Filter {
     let (set, episode) = encoded_fixture(bundle);
@@ -255,11 +255,11 @@ pub fn fitted_filter(
     fitted_filter_on(bundle, plugin, config, dirs, alphas, &train, &cal)
 }
 
-pub fn fitted_filter_on(
+pub fn fitted_filter_on<P: AsRef<Path>>(
     bundle: &str,
     plugin: &str,
     config: &str,
-    dirs: &[&Path],
+    dirs: &[P],
     alphas: &[f64],
     train: &Set,
     cal: &Set,
@@ -285,7 +285,7 @@ pub fn fitted_filter_on(
             calibration: cal.view(),
             alphas: &alphas,
         },
-        &oodtool::FilterOptions::with_plugin_dirs(dirs.iter().map(|d| d.to_path_buf())),
+        &oodtool::FilterOptions::with_plugin_dirs(dirs.iter().map(|d| d.as_ref().to_path_buf())),
     )
     .expect("fit the filter in memory")
 }

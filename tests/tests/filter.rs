@@ -188,7 +188,6 @@ fn kept_out() -> (Set, Set, Set) {
 fn knn_decisions_equal_brute_force() {
     let (train, cal, test) = kept_out();
     let dirs = [profile_dir()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
     let k = 5;
     let f = fitted_filter_on(
         "mlp",
@@ -222,7 +221,6 @@ fn knn_decisions_equal_brute_force() {
 fn plugin_brute(plugin: &str, config: &str) {
     let (train, cal, test) = kept_out();
     let dirs = [profile_dir()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
     let f = fitted_filter_on("mlp", plugin, config, &dirs, &[0.1], &train, &cal);
     let registry = oodtool_tests::registry_in(&dirs);
     let lib = registry.get(plugin).unwrap();
@@ -275,8 +273,7 @@ fn a_panicking_plugin_fails_closed_candidate_by_candidate() {
         "enough calibration rows below the panic line"
     );
     let cal = cal.rows(&keep);
-    let dirs = [fixtures_dir().to_path_buf()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
+    let dirs = [fixtures_dir()];
     let config = format!("{{\"panic_above\": {panic_above}}}");
     let f = fitted_filter_on("mlp", "panicky", &config, &dirs, &[0.1], &train, &cal);
     let mut score = |_: &[f32], _: &[f32], zp: &[f32]| {
@@ -299,7 +296,6 @@ fn a_panicking_plugin_fails_closed_candidate_by_candidate() {
 #[test]
 fn verbs_agree_with_each_other() {
     let dirs = [profile_dir()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
     let f = fitted_filter("mlp", "knn", r#"{"k": 5}"#, &dirs, &[0.1, 0.05]);
     let (set, _) = encoded_fixture("mlp");
     let z = &set.z[..set.dz];
@@ -401,7 +397,6 @@ fn the_observer_reproduces_encode_step_by_step_on_the_rssm_fixture() {
     let episode: ndarray::Array1<i64> = raw.by_name("episode").unwrap();
 
     let dirs = [profile_dir()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
     let f = fitted_filter("rssm", "knn", r#"{"k": 5}"#, &dirs, &[0.1]);
     assert!(f.info().recurrent);
     let mut observer = f.observer();
@@ -468,7 +463,7 @@ fn a_declared_discrete_control_set_is_enumerated() {
     let (set, episode) = encoded_fixture("mlp");
     let (train, cal) = split_by_episode(&set, &episode);
     let dirs = [profile_dir()];
-    let registry = oodtool_tests::registry_in(&[dirs[0].as_path()]);
+    let registry = oodtool_tests::registry_in(&dirs);
     let f = Filter::fit(
         Bundle::open(&bundle, BundleOptions::default()).unwrap(),
         registry.get("knn").unwrap(),
@@ -479,7 +474,7 @@ fn a_declared_discrete_control_set_is_enumerated() {
             calibration: cal.view(),
             alphas: &[alpha()],
         },
-        &oodtool::FilterOptions::with_plugin_dirs([&dirs[0]]),
+        &oodtool::FilterOptions::with_plugin_dirs(&dirs),
     )
     .unwrap();
     let z = &set.z[..set.dz];
@@ -525,9 +520,9 @@ fn a_filter_that_could_never_reject_is_refused_unless_allowed() {
     let (train, cal) = split_by_episode(&set, &episode);
     let cal = cal.rows(&[0, 1, 2, 3, 4]);
     let dirs = [profile_dir()];
-    let registry = oodtool_tests::registry_in(&[dirs[0].as_path()]);
+    let registry = oodtool_tests::registry_in(&dirs);
     let fit = |allow: bool| {
-        let mut options = oodtool::FilterOptions::with_plugin_dirs([&dirs[0]]);
+        let mut options = oodtool::FilterOptions::with_plugin_dirs(&dirs);
         options.allow_infinite_threshold = allow;
         Filter::fit(
             Bundle::open(&model_fixture("mlp"), BundleOptions::default()).unwrap(),

@@ -2,7 +2,6 @@
 //! uses almost no CPU while the planner sleeps. A test binary of its own,
 //! so that no other test's work is counted.
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use oodtool::filter::{Candidates, Filter};
@@ -52,7 +51,6 @@ fn idle_cpu_after_a_call(f: &Filter, opened: Instant) -> f64 {
 #[test]
 fn no_surrogate_leaves_a_thread_spinning() {
     let dirs = [profile_dir()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
     for (plugin, config) in [
         ("knn", r#"{"k": 5}"#),
         ("fm", r#"{"width": 32, "depth": 2, "epochs": 3}"#),

@@ -3,8 +3,6 @@
 //! grow the resident memory by less than a tenth of the index. A test
 //! binary of its own, so that no other test's memory is counted.
 
-use std::path::Path;
-
 use oodtool::filter::Candidates;
 use oodtool::Alpha;
 use oodtool_tests::{encoded_fixture, fitted_filter_on, profile_dir, Set};
@@ -28,7 +26,6 @@ fn eight_threads_share_one_large_knn_index() {
     let filter = {
         let train = Set::gaussian(n_ref, dz, du, 0.0, 1);
         let dirs = [profile_dir()];
-        let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
         fitted_filter_on("mlp", "knn", r#"{"k": 20}"#, &dirs, &[0.1], &train, &cal)
     };
     let alpha = Alpha::new(0.1).unwrap();

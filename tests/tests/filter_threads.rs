@@ -1,7 +1,5 @@
 //! One filter shared by many planner threads gives exactly one thread's answers.
 
-use std::path::Path;
-
 use oodtool::filter::{Candidates, Decision, Filter};
 use oodtool::Alpha;
 use oodtool_tests::{encoded_fixture, fitted_filter, profile_dir, Set};
@@ -34,7 +32,6 @@ fn answer(f: &Filter, set: &Set, i: usize) -> (Decision, Vec<Decision>) {
 
 fn same_answers_from_many_threads(plugin: &str, config: &str) {
     let dirs = [profile_dir()];
-    let dirs: Vec<&Path> = dirs.iter().map(|d| d.as_path()).collect();
     let filter = fitted_filter("mlp", plugin, config, &dirs, &[0.1]);
     let (set, _) = encoded_fixture("mlp");
     let states: Vec<usize> = (0..set.n - 4).step_by(3).collect();

@@ -32,7 +32,7 @@ use std::sync::{Mutex, MutexGuard};
 use oodtool_sdk::{PluginLibrary, SurrogateInstance};
 
 use crate::calibration::{Alpha, Calibration, Threshold};
-use crate::detector::{self, Detector, Meta};
+use crate::detector::{self, Detector};
 use crate::world_model::manifest::Control;
 use crate::world_model::{Bundle, BundleOptions};
 use crate::{Error, Result};
@@ -90,9 +90,11 @@ impl Filter {
     /// Opens the bundle at `bundle_dir` and the calibrated detector at
     /// `detector_dir`, checks that they belong together, and warms up.
     pub fn open(bundle_dir: &Path, detector_dir: &Path, options: &FilterOptions) -> Result<Filter> {
-        let meta = detector::read_meta(detector_dir)?;
+        let mut meta = detector::read_meta(detector_dir)?;
         let meta_path = detector_dir.join(detector::META_FILE);
-        let Some(rec) = meta.calibration.clone() else {
+        meta.check_calibration(detector_dir)?;
+        // The filter keeps the calibration itself; the detector needs none.
+        let Some(rec) = meta.calibration.take() else {
             return Err(Error::input(
                 &meta_path,
                 format!(
@@ -101,7 +103,6 @@ impl Filter {
                 ),
             ));
         };
-        meta.check_calibration(detector_dir)?;
         let bundle = Bundle::open(
             bundle_dir,
             BundleOptions {
@@ -131,9 +132,10 @@ impl Filter {
         }
         let registry = options.plugins.registry(options.allow_world_writable);
         let lib = registry.get(&meta.plugin.name)?;
-        let mut run_meta: Meta = meta.clone();
-        apply_threads(&mut run_meta.config, lib, options.threads.surrogate);
-        let det = Detector::open_with(detector_dir, run_meta, lib)?;
+        // The thread count changes no score, so the detector on disk keeps its own.
+        apply_threads(&mut meta.config, lib, options.threads.surrogate);
+        let dims = (meta.dz, meta.du);
+        let det = Detector::open_with(detector_dir, meta, lib)?;
         let calibration = Calibration::new(&rec.scores)
             .map_err(|e| Error::input(&meta_path, format!("calibration scores: {e}")))?;
         let alphas = rec
@@ -150,7 +152,7 @@ impl Filter {
             bundle,
             det.instance,
             lib,
-            (meta.dz, meta.du),
+            dims,
             calibration,
             &alphas,
             notes,

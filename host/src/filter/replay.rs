@@ -12,9 +12,10 @@ use ndarray::{Array2, Array3};
 
 use super::{uniform, Candidates, Decision, Filter, Observer};
 use crate::calibration::Alpha;
-use crate::npz::{AnyArray, Npz};
+use crate::npz::Npz;
 use crate::progress::Report;
 use crate::world_model::bundle::ObsData;
+use crate::world_model::encode::read_observations;
 use crate::{Error, Result};
 
 /// Which candidates each step gets.
@@ -56,11 +57,6 @@ impl Replay {
     }
 }
 
-enum Obs {
-    F32(Vec<f32>, usize),
-    U8(Vec<u8>, usize),
-}
-
 fn episodes(npz: &mut Npz, n: usize, required: bool) -> Result<(Vec<i64>, Vec<i64>)> {
     let path = npz.path().to_owned();
     let episode = if npz.has("episode") {
@@ -85,45 +81,6 @@ fn episodes(npz: &mut Npz, n: usize, required: bool) -> Result<(Vec<i64>, Vec<i6
         t.push(if start { 0 } else { t[i - 1] + 1 });
     }
     Ok((episode, t))
-}
-
-fn observations(filter: &Filter, npz: &mut Npz, n: usize) -> Result<Vec<Obs>> {
-    let path = npz.path().to_owned();
-    let declared = filter.lock_bundle().manifest.observations.clone();
-    let mut out = Vec::new();
-    for o in &declared {
-        let size: usize = o.shape.iter().product();
-        let mut want = vec![n];
-        want.extend(&o.shape);
-        let array = npz.any(&o.name)?;
-        let (shape, obs) = match array {
-            AnyArray::F32(a) => (
-                a.shape().to_vec(),
-                Obs::F32(a.iter().copied().collect(), size),
-            ),
-            AnyArray::U8(a) => (
-                a.shape().to_vec(),
-                Obs::U8(a.iter().copied().collect(), size),
-            ),
-            _ => {
-                return Err(Error::input(
-                    &path,
-                    format!("observation `{}` must be float32 or uint8", o.name),
-                ))
-            }
-        };
-        if shape != want {
-            return Err(Error::input(
-                &path,
-                format!(
-                    "observation `{}` has shape {shape:?}, the bundle expects {want:?}",
-                    o.name
-                ),
-            ));
-        }
-        out.push(obs);
-    }
-    Ok(out)
 }
 
 /// Replays the log at `log` through `filter` at `alpha`.
@@ -166,10 +123,17 @@ pub fn replay(
         Some(z.as_standard_layout().iter().copied().collect::<Vec<f32>>())
     };
     let (episode, t) = episodes(&mut npz, n, from_observations)?;
-    let obs = if from_observations {
-        observations(filter, &mut npz, n)?
+    let (obs, sizes) = if from_observations {
+        let bundle = filter.lock_bundle();
+        let sizes = bundle
+            .manifest
+            .observations
+            .iter()
+            .map(|o| o.shape.iter().product())
+            .collect();
+        (read_observations(&mut npz, &bundle, n)?, sizes)
     } else {
-        Vec::new()
+        (Vec::new(), Vec::new())
     };
     let mut observer = Observer::new(filter);
     let (dz, control) = (filter.info().dz, filter.info().control.clone());
@@ -188,10 +152,8 @@ pub fn replay(
                 }
                 let views: Vec<ObsData<'_>> = obs
                     .iter()
-                    .map(|o| match o {
-                        Obs::F32(v, s) => ObsData::F32(&v[i * s..(i + 1) * s]),
-                        Obs::U8(v, s) => ObsData::U8(&v[i * s..(i + 1) * s]),
-                    })
+                    .zip(&sizes)
+                    .map(|(o, &size)| o.row(i, size))
                     .collect();
                 let u_prev = if t[i] == 0 {
                     u_i

@@ -9,7 +9,7 @@ use oodtool_sdk::Transitions;
 use super::{lock, Candidates, Filter};
 use crate::calibration::{Alpha, Threshold};
 use crate::progress::NoReport;
-use crate::scoring::{score_all, Scored};
+use crate::scoring::{nonfinite_rows, score_all, Scored};
 use crate::{Error, Result};
 
 /// Something the planner should know that does not stop the call.
@@ -185,15 +185,7 @@ impl Filter {
         let z_pred = lock(&self.bundle).predict(n, &rows.z, &rows.u)?;
         let t = Transitions::new(n, dz, du, &rows.z, &rows.u, &z_pred)
             .map_err(|e| Error::Internal(e.to_string()))?;
-        let skip: Vec<bool> = (0..n)
-            .map(|i| {
-                !t.z_row(i)
-                    .iter()
-                    .chain(t.u_row(i))
-                    .chain(t.z_pred_row(i))
-                    .all(|v| v.is_finite())
-            })
-            .collect();
+        let skip = nonfinite_rows(&t);
         let scored = score_all(&mut lock(&self.surrogate), &t, &skip, &NoReport);
         Ok(ScoredRows { z_pred, scored })
     }

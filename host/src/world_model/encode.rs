@@ -45,12 +45,27 @@ pub struct Encoded {
     pub summary: EncodeSummary,
 }
 
-enum ObsArray {
+pub(crate) enum ObsArray {
     F32(ArrayD<f32>),
     U8(ArrayD<u8>),
 }
 
-fn read_observations(npz: &mut Npz, bundle: &Bundle, n: usize) -> Result<Vec<ObsArray>> {
+impl ObsArray {
+    /// Step `i`'s observation, `size` values.
+    pub(crate) fn row(&self, i: usize, size: usize) -> ObsData<'_> {
+        match self {
+            ObsArray::F32(a) => {
+                ObsData::F32(&a.as_slice().expect("standard layout")[i * size..(i + 1) * size])
+            }
+            ObsArray::U8(a) => {
+                ObsData::U8(&a.as_slice().expect("standard layout")[i * size..(i + 1) * size])
+            }
+        }
+    }
+}
+
+/// Every manifest observation of the file, checked for dtype and shape [n, ...].
+pub(crate) fn read_observations(npz: &mut Npz, bundle: &Bundle, n: usize) -> Result<Vec<ObsArray>> {
     let path = npz.path().to_owned();
     let mut out = Vec::new();
     for o in &bundle.manifest.observations {

@@ -14,6 +14,8 @@ pub enum KnnIndex {
     Flat {
         index: FlatIndexImpl,
         dz: usize,
+        /// The augmented queries, reused from call to call.
+        queries: Vec<f32>,
     },
     Ivf(IVFFlatIndexImpl),
 }
@@ -110,7 +112,11 @@ impl KnnIndex {
                 index
                     .add(&augmented_reference(data, dz))
                     .map_err(faiss_err)?;
-                Ok(KnnIndex::Flat { index, dz })
+                Ok(KnnIndex::Flat {
+                    index,
+                    dz,
+                    queries: Vec::new(),
+                })
             }
             IndexKind::Ivf => {
                 let nlist = if config.nlist == 0 {
@@ -148,46 +154,35 @@ impl KnnIndex {
     ) -> Result<(), PluginError> {
         set_threads(threads);
         let err = |e: faiss::error::Error| PluginError::score(format!("FAISS search: {e}"));
-        out.clear();
-        let result = match self {
-            KnnIndex::Flat { index, dz } => {
+        // The flat index returns inner products, turned back into squared
+        // distances with each query's norm.
+        let (result, norms) = match self {
+            KnnIndex::Flat {
+                index,
+                dz,
+                queries: augmented,
+            } => {
                 let dz = *dz;
-                let mut augmented = Vec::with_capacity(queries.len() / dz.max(1) * (dz + 1));
+                augmented.clear();
+                let mut norms = Vec::with_capacity(queries.len() / dz.max(1));
                 for q in queries.chunks_exact(dz) {
                     augmented.extend_from_slice(q);
                     augmented.push(1.0);
+                    norms.push(q.iter().map(|v| v * v).sum::<f32>());
                 }
-                let result = index.search(&augmented, k).map_err(err)?;
-                for (i, q) in queries.chunks_exact(dz).enumerate() {
-                    let norm: f32 = q.iter().map(|v| v * v).sum();
-                    let row = i * k..(i + 1) * k;
-                    out.extend(
-                        result.distances[row.clone()]
-                            .iter()
-                            .zip(&result.labels[row])
-                            .map(|(&ip, l)| {
-                                if l.is_none() {
-                                    f32::INFINITY
-                                } else {
-                                    (norm - 2.0 * ip).max(0.0)
-                                }
-                            }),
-                    );
-                }
-                result
+                (index.search(augmented, k).map_err(err)?, Some(norms))
             }
-            KnnIndex::Ivf(i) => {
-                let result = i.search(queries, k).map_err(err)?;
-                out.extend(result.distances.iter().zip(&result.labels).map(|(&d, l)| {
-                    if l.is_none() {
-                        f32::INFINITY
-                    } else {
-                        d
-                    }
-                }));
-                result
-            }
+            KnnIndex::Ivf(i) => (i.search(queries, k).map_err(err)?, None),
         };
+        out.clear();
+        out.extend(result.distances.iter().zip(&result.labels).enumerate().map(
+            |(j, (&d, l))| match (l.is_none(), &norms) {
+                (true, _) => f32::INFINITY,
+                // Entry j belongs to query j / k.
+                (false, Some(norms)) => (norms[j / k] - 2.0 * d).max(0.0),
+                (false, None) => d,
+            },
+        ));
         labels.clear();
         labels.extend(
             result

@@ -55,7 +55,7 @@ pub fn run(args: CalibrateArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
             t.alpha,
             t.k,
             t.n,
-            (1.0 / t.alpha.get()).ceil() as usize - 1
+            t.min_calibration()
         );
     }
     if args.json {
