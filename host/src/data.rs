@@ -1,5 +1,7 @@
 //! Latent-transition sets: `z` [N, Dz], `u` [N, Du], `z_pred` [N, Dz], with
-//! optional `episode`, `t` and `label`.
+//! optional `episode`, `t`, `label` and `sample` (which draw of
+//! `encode --samples` a row is), and the `meta.bundle_sha256` entry that
+//! `encode` records (see [`crate::npz`]).
 
 use std::path::{Path, PathBuf};
 
@@ -19,6 +21,10 @@ pub struct TransitionSet {
     pub z_pred: Vec<f32>,
     pub episode: Option<Vec<i64>>,
     pub label: Option<Vec<i64>>,
+    /// Rows that are sampled successors of the same transitions.
+    pub sample: Option<Vec<i64>>,
+    /// The bundle that encoded the set, where the file records it.
+    pub bundle_sha256: Option<String>,
 }
 
 impl TransitionSet {
@@ -68,6 +74,8 @@ impl TransitionSet {
         };
         let episode = optional(&mut npz, "episode")?;
         let label = optional(&mut npz, "label")?;
+        let sample = optional(&mut npz, "sample")?;
+        let bundle_sha256 = npz.meta(crate::npz::BUNDLE_SHA256)?;
         let flat =
             |a: ndarray::Array2<f32>| a.as_standard_layout().iter().copied().collect::<Vec<f32>>();
         Ok(TransitionSet {
@@ -80,6 +88,8 @@ impl TransitionSet {
             z_pred: flat(z_pred),
             episode,
             label,
+            sample,
+            bundle_sha256,
         })
     }
 

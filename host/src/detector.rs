@@ -74,6 +74,10 @@ pub struct Meta {
     pub model_sha256: Option<String>,
     pub state_sha256: String,
     pub state_bytes: usize,
+    /// sha256 of `train_rows.bin`, the training rows' fingerprints (see
+    /// [`crate::rowhash`]); absent in detectors fitted before they were kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_rows_sha256: Option<String>,
     pub calibration: Option<CalibrationRecord>,
 }
 
@@ -124,6 +128,28 @@ impl Meta {
 
 fn meta_path(dir: &Path) -> PathBuf {
     dir.join(META_FILE)
+}
+
+/// The training rows' fingerprints, checked against their recorded hash;
+/// `None` for a detector that kept none.
+pub fn read_train_rows(dir: &Path, meta: &Meta) -> Result<Option<Vec<u64>>> {
+    let Some(recorded) = &meta.train_rows_sha256 else {
+        return Ok(None);
+    };
+    let path = dir.join(crate::rowhash::FILE);
+    let bytes = fs::read(&path).map_err(|e| {
+        Error::input(
+            &path,
+            format!("cannot read the training-row fingerprints: {e}"),
+        )
+    })?;
+    if sha256_bytes(&bytes) != *recorded {
+        return Err(Error::input(
+            &path,
+            "the training-row fingerprints do not match their recorded sha256 (corrupt or replaced)",
+        ));
+    }
+    crate::rowhash::from_bytes(&bytes, &path).map(Some)
 }
 
 /// Writes both files into `dir` (a staging folder).

@@ -31,6 +31,9 @@ pub struct EvalReport {
     pub alphas: Vec<AlphaRates>,
     /// Rows that could not be scored (counted as OOD, score +inf).
     pub unscorable: usize,
+    /// About the data: a bound detector given a file that records no
+    /// world model.
+    pub warnings: Vec<String>,
 }
 
 /// Where the in-distribution and OOD transitions come from.
@@ -54,8 +57,10 @@ pub fn evaluate(
     let mut det = Detector::open(dir, registry)?;
     det.meta.check_calibration(dir)?;
     loader.check_detector(&det.meta, dir)?;
+    let mut warnings = Vec::new();
     let mut score = |set: &TransitionSet| {
         set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
+        warnings.extend(crate::source::check_data(&det.meta, dir, set)?);
         Ok::<_, Error>(score_all(
             &mut det.instance,
             &set.view(),
@@ -128,5 +133,6 @@ pub fn evaluate(
             })
             .collect(),
         unscorable,
+        warnings,
     })
 }

@@ -83,6 +83,7 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
     report.stage("reading training data", 0);
     let train = loader.load(&req.train, report)?;
     train.require_finite()?;
+    let rows = crate::rowhash::to_bytes(&crate::rowhash::fingerprints(&train.view()));
     report.finish();
 
     report.stage(&format!("fitting {name}"), 0);
@@ -112,11 +113,17 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
         du: train.du,
         seed: req.seed,
         train: data_record(&req.train, train.n)?,
-        model_sha256: loader.model_sha256().map(str::to_owned),
+        // The bundle that encoded the data: `--model`, or the one a latent
+        // file records.
+        model_sha256: train.bundle_sha256.clone(),
         state_sha256: sha256_bytes(&state),
         state_bytes: state.len(),
+        train_rows_sha256: Some(sha256_bytes(&rows)),
         calibration: None,
     };
+    crate::fileio::write_atomic(&staged.path().join(crate::rowhash::FILE), |w| {
+        w.write_all(&rows)
+    })?;
     detector::write_new(staged.path(), &meta, &state)?;
     staged.commit()?;
     Ok(meta)
@@ -140,6 +147,45 @@ pub struct Calibrated {
     pub thresholds: Vec<Threshold>,
     pub replaced: bool,
     pub version_note: Option<String>,
+    /// About the data, for the user: a bound detector calibrated on a file
+    /// that records no world model.
+    pub warnings: Vec<String>,
+}
+
+/// The risks `calibrate` takes only when asked.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CalibrateOptions {
+    /// Write an alpha whose threshold is +inf. Risk: nothing is ever
+    /// rejected at that alpha.
+    pub allow_infinite_threshold: bool,
+    /// Calibrate on several sampled successors of each transition (a
+    /// `sample` key from `encode --samples`). Risk: draws of one transition
+    /// are correlated, so the scores are not exchangeable with test
+    /// transitions and the false-rejection bound no longer holds.
+    pub allow_sampled_rows: bool,
+}
+
+/// Refuses a set holding several sampled successors per transition.
+fn check_sampled(set: &crate::TransitionSet) -> Result<()> {
+    let Some(sample) = &set.sample else {
+        return Ok(());
+    };
+    let draws = sample
+        .iter()
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    if draws > 1 {
+        return Err(Error::input(
+            &set.path,
+            format!(
+                "the rows are {draws} sampled successors of each transition (key `sample`, from `encode --samples`): \
+                 draws of one transition are correlated, so their scores are not exchangeable with test transitions and \
+                 the false-rejection bound would not hold; calibrate on encoded means (`oodtool encode` without --samples) \
+                 or on one draw per transition, or pass --allow-sampled-rows to accept that risk"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The threshold at an alpha whose rank k exceeds the n calibration
@@ -155,14 +201,16 @@ pub fn infinite_threshold_error(t: &Threshold, flag: &str) -> Error {
     ))
 }
 
-/// Calibrates the detector in `dir` on `data`. An alpha whose threshold
-/// comes out +inf is refused, and nothing is written, unless
-/// `allow_infinite_threshold`.
+/// Calibrates the detector in `dir` on `data`. Refused, with nothing
+/// written: the training file or data sharing rows with it, data encoded by
+/// another world model than the detector's, several sampled successors per
+/// transition (unless `options.allow_sampled_rows`), and an alpha whose
+/// threshold comes out +inf (unless `options.allow_infinite_threshold`).
 pub fn calibrate(
     dir: &Path,
     data: &Path,
     alphas: &[Alpha],
-    allow_infinite_threshold: bool,
+    options: CalibrateOptions,
     loader: &mut Loader,
     registry: &Registry,
     report: &dyn Report,
@@ -186,6 +234,18 @@ pub fn calibrate(
     let set = loader.load(data, report)?;
     set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
     set.require_finite()?;
+    let warnings: Vec<String> = crate::source::check_data(&det.meta, dir, &set)?
+        .into_iter()
+        .collect();
+    if !options.allow_sampled_rows {
+        check_sampled(&set)?;
+    }
+    if let Some(rows) = detector::read_train_rows(dir, &det.meta)? {
+        let shared = crate::rowhash::shared_rows(&rows, &set.view());
+        if !shared.is_empty() {
+            return Err(crate::rowhash::shared_error(Some(data), &shared, set.n));
+        }
+    }
     let scored = score_all(&mut det.instance, &set.view(), &vec![false; set.n], report);
     if scored.failed_count() > 0 {
         return Err(Error::Internal(format!(
@@ -200,7 +260,7 @@ pub fn calibrate(
     let thresholds: Vec<Threshold> = alphas.iter().map(|&a| cal.threshold(a)).collect();
     if let Some(t) = thresholds
         .iter()
-        .find(|t| t.is_infinite() && !allow_infinite_threshold)
+        .find(|t| t.is_infinite() && !options.allow_infinite_threshold)
     {
         return Err(infinite_threshold_error(t, "--allow-infinite-threshold"));
     }
@@ -216,5 +276,6 @@ pub fn calibrate(
         thresholds,
         replaced,
         version_note: det.version_note,
+        warnings,
     })
 }

@@ -26,6 +26,7 @@ pub mod npz;
 pub mod output;
 pub mod permissions;
 pub mod progress;
+pub mod rowhash;
 pub mod scoring;
 pub mod source;
 pub mod split;

@@ -1,5 +1,18 @@
 //! Reading and writing NumPy `.npz` archives (ndarray-npy), with errors that
 //! name the file and the key.
+//!
+//! # Metadata entries
+//!
+//! A key that begins with `meta.` holds file-level metadata, not a per-row
+//! array: a 1-D uint8 array of UTF-8 text (in NumPy,
+//! `np.frombuffer(text.encode(), np.uint8)`; read back with
+//! `bytes(f["meta.x"]).decode()`). `split` copies such entries unchanged
+//! into every part, `encode` copies those of the observation file into the
+//! latent file, and no row-count check applies to them. oodtool writes:
+//!
+//! | key | written by | value |
+//! |---|---|---|
+//! | `meta.bundle_sha256` | `encode` | sha256 of the world-model bundle that made `z` and `z_pred` |
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -8,6 +21,21 @@ use ndarray::{Array1, Array2, ArrayD, Axis, Ix1, Ix2, IxDyn};
 use ndarray_npy::{NpzReader, NpzWriter, ReadNpzError};
 
 use crate::{Error, Result};
+
+/// The prefix of metadata keys.
+pub const META_PREFIX: &str = "meta.";
+/// The bundle that encoded a latent file.
+pub const BUNDLE_SHA256: &str = "meta.bundle_sha256";
+
+/// True for a metadata key (see the module docs).
+pub fn is_meta(key: &str) -> bool {
+    key.starts_with(META_PREFIX)
+}
+
+/// A metadata entry's array.
+pub fn meta_text(text: &str) -> ndarray::Array1<u8> {
+    ndarray::Array1::from(text.as_bytes().to_vec())
+}
 
 pub struct Npz {
     path: PathBuf,
@@ -56,6 +84,33 @@ impl Npz {
 
     pub fn has(&self, key: &str) -> bool {
         self.names.iter().any(|n| n == key)
+    }
+
+    /// A metadata entry's text, `None` when the file has no such key.
+    pub fn meta(&mut self, key: &str) -> Result<Option<String>> {
+        if !self.has(key) {
+            return Ok(None);
+        }
+        let bytes = self
+            .reader
+            .by_name::<ndarray::OwnedRepr<u8>, Ix1>(key)
+            .map_err(|_| {
+                Error::input(
+                    &self.path,
+                    format!("metadata key `{key}`: expected a 1-D uint8 array of UTF-8 text"),
+                )
+            })?;
+        String::from_utf8(bytes.to_vec())
+            .map(Some)
+            .map_err(|_| Error::input(&self.path, format!("metadata key `{key}`: not UTF-8 text")))
+    }
+
+    /// Every metadata entry, for copying into a file made from this one.
+    pub fn meta_entries(&mut self) -> Result<Vec<(String, AnyArray)>> {
+        let keys: Vec<String> = self.names.iter().filter(|k| is_meta(k)).cloned().collect();
+        keys.into_iter()
+            .map(|k| Ok((k.clone(), self.any(&k)?)))
+            .collect()
     }
 
     fn require(&self, key: &str) -> Result<()> {

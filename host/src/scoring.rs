@@ -151,6 +151,8 @@ pub struct ScoreTable {
     pub ood: Option<Vec<bool>>,
     pub threshold: Option<crate::calibration::Threshold>,
     pub version_note: Option<String>,
+    /// A bound detector given a file that records no world model.
+    pub data_warning: Option<String>,
 }
 
 /// Scores a transition file with a detector; rows with non-finite values or
@@ -185,6 +187,7 @@ pub fn score_file(
     }
     let set = loader.load(data, report)?;
     set.require_dims(det.meta.dz, det.meta.du, "the detector")?;
+    let data_warning = crate::source::check_data(&det.meta, dir, &set)?;
     let scored = score_all(
         &mut det.instance,
         &set.view(),
@@ -214,5 +217,6 @@ pub fn score_file(
         ood,
         threshold,
         version_note: det.version_note,
+        data_warning,
     })
 }

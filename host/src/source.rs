@@ -52,6 +52,8 @@ impl Loader {
             z_pred: enc.z_pred,
             episode: Some(enc.episode),
             label,
+            sample: None,
+            bundle_sha256: Some(bundle.sha256.clone()),
         })
     }
 
@@ -67,5 +69,29 @@ impl Loader {
             }
         }
         Ok(())
+    }
+}
+
+/// Where a data file records the bundle that encoded it, it must be the
+/// detector's. A bound detector given a file that records none (made
+/// elsewhere than `oodtool encode`) is let through with the warning
+/// returned: nothing shows which world model made its latents.
+pub fn check_data(meta: &Meta, dir: &Path, set: &TransitionSet) -> Result<Option<String>> {
+    match (&meta.model_sha256, &set.bundle_sha256) {
+        (Some(fitted), Some(encoded)) if fitted != encoded => Err(Error::input(
+            &set.path,
+            format!(
+                "encoded by the world model with sha256 {encoded}, but {} was fitted on transitions of the world model \
+                 with sha256 {fitted}: its scores would mean nothing here; encode the data with the detector's bundle, \
+                 or refit the detector on this model's latents",
+                dir.display()
+            ),
+        )),
+        (Some(fitted), None) => Ok(Some(format!(
+            "{} records no world model (it was not written by `oodtool encode`), so nothing shows that it was encoded by \
+             the detector's bundle (sha256 {fitted})",
+            set.path.display()
+        ))),
+        _ => Ok(None),
     }
 }

@@ -145,7 +145,7 @@ pub fn split_by_episode(
             written.push((tmp.clone(), path.clone()));
             let mut writer = NpzWriter::new(file);
             for (key, array) in &arrays {
-                let out: AnyArray = if array.rows() == n {
+                let out: AnyArray = if array.rows() == n && !crate::npz::is_meta(key) {
                     array.select_rows(&rows)
                 } else {
                     array.clone()

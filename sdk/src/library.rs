@@ -14,7 +14,7 @@ use crate::abi::{
     PluginInfoFfi, PluginModRef, ProgressFfi, ProgressFfi_TO, SurrogateBox, TransitionsFfi,
 };
 use crate::export::from_ffi;
-use crate::{ConfigKey, PluginError, PluginInfo, ProgressSink, Transitions};
+use crate::{ConfigKey, ErrorKind, PluginError, PluginInfo, ProgressSink, Transitions};
 
 /// Why a file could not be loaded as a plugin.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -184,7 +184,10 @@ impl PluginLibrary {
     /// A new, unfitted instance; `config_json` is a JSON object (or empty for defaults).
     pub fn create(&self, config_json: &str) -> Result<SurrogateInstance, PluginError> {
         match (self.module.create())(RStr::from_str(config_json)) {
-            RResult::ROk(inner) => Ok(SurrogateInstance { inner }),
+            RResult::ROk(inner) => Ok(SurrogateInstance {
+                inner,
+                panicked: std::sync::OnceLock::new(),
+            }),
             RResult::RErr(e) => Err(from_ffi(e)),
         }
     }
@@ -216,12 +219,45 @@ fn result<T>(r: RResult<T, crate::abi::ErrorFfi>) -> Result<T, PluginError> {
     r.into_result().map_err(from_ffi)
 }
 
+/// Runs `call` unless the instance has panicked before, and remembers a
+/// panic it reports.
+fn guarded<T>(
+    panicked: &std::sync::OnceLock<String>,
+    call: impl FnOnce() -> RResult<T, crate::abi::ErrorFfi>,
+) -> Result<T, PluginError> {
+    if let Some(first) = panicked.get() {
+        return Err(PluginError::new(
+            ErrorKind::Panic,
+            format!("this plugin instance panicked earlier ({first}) and is not called again"),
+        ));
+    }
+    let r = result(call());
+    if let Err(e) = &r {
+        if e.kind == ErrorKind::Panic {
+            let _ = panicked.set(e.message.clone());
+        }
+    }
+    r
+}
+
 /// A surrogate instance created by a plugin.
+///
+/// An instance that has panicked is never called again: a panic may have
+/// left its state half-updated, and a broken instance could go on
+/// returning finite, wrong scores. Every later call fails with
+/// [`ErrorKind::Panic`], so that scoring through it fails closed; a fresh
+/// instance (created and loaded from the saved state) is trustworthy again.
 pub struct SurrogateInstance {
     inner: SurrogateBox,
+    panicked: std::sync::OnceLock<String>,
 }
 
 impl SurrogateInstance {
+    /// The first panic's message, once the instance has panicked.
+    pub fn panicked(&self) -> Option<&str> {
+        self.panicked.get().map(String::as_str)
+    }
+
     pub fn fit(
         &mut self,
         train: &Transitions<'_>,
@@ -230,26 +266,28 @@ impl SurrogateInstance {
     ) -> Result<(), PluginError> {
         let mut adapter = SinkAdapter(progress);
         let sink = ProgressFfi_TO::from_ptr(&mut adapter, TD_Opaque);
-        result(self.inner.fit(ffi(train), seed, sink))
+        let inner = &mut self.inner;
+        guarded(&self.panicked, || inner.fit(ffi(train), seed, sink))
     }
 
     pub fn score(&mut self, queries: &Transitions<'_>, out: &mut [f32]) -> Result<(), PluginError> {
-        result(
-            self.inner
-                .score(ffi(queries), RSliceMut::from_mut_slice(out)),
-        )
+        let inner = &mut self.inner;
+        guarded(&self.panicked, || {
+            inner.score(ffi(queries), RSliceMut::from_mut_slice(out))
+        })
     }
 
     pub fn save(&self) -> Result<Vec<u8>, PluginError> {
-        result(self.inner.save()).map(|v| v.into_vec())
+        guarded(&self.panicked, || self.inner.save()).map(|v| v.into_vec())
     }
 
     pub fn load(&mut self, state: &[u8]) -> Result<(), PluginError> {
-        result(self.inner.load(RSlice::from_slice(state)))
+        let inner = &mut self.inner;
+        guarded(&self.panicked, || inner.load(RSlice::from_slice(state)))
     }
 
     /// The config in force, with defaults filled in, as JSON.
     pub fn config_json(&self) -> Result<String, PluginError> {
-        result(self.inner.config_json()).map(|s| s.into_string())
+        guarded(&self.panicked, || self.inner.config_json()).map(|s| s.into_string())
     }
 }

@@ -5,11 +5,13 @@
 //! thread each: models/bench_filter_reference.py), rounds alternating so
 //! that both see the same load.
 //!
-//! Reports median and p99, the first call after open against the median,
+//! Reports median and p99, the first call after open against the median
+//! (the median and the largest over three opens),
 //! the library/Python ratio of medians with a bootstrap interval, and the
 //! per-call overhead: the median over calls of the filter's time minus the
-//! time of the same dynamics run and surrogate call made directly beside
-//! it (the two in alternating order).
+//! time of the same dynamics run and surrogate call made directly on the
+//! filter's own sessions and instance beside it (the two in alternating
+//! order), with a bootstrap interval.
 //!
 //! Run with `make bench` (release plugins and the Python environment), or
 //! `cargo bench -p oodtool-tests --bench filter_latency -- knn` for one
@@ -36,6 +38,8 @@ const HIDDEN: usize = 256;
 const N_REF: usize = 100_000;
 const CALLS: usize = 300;
 const ROUNDS: usize = 2;
+/// Fresh filters per K whose first call is timed.
+const OPENS: usize = 3;
 
 fn weights(rng: &mut StdRng, n_in: usize, n_out: usize) -> Vec<f32> {
     let s = (1.0 / n_in as f32).sqrt();
@@ -147,6 +151,19 @@ fn ratio_interval(a: &[f64], b: &[f64]) -> (f64, f64) {
     (quantile(&ratios, 0.025), quantile(&ratios, 0.975))
 }
 
+/// A 95% bootstrap interval of the median.
+fn median_interval(a: &[f64]) -> (f64, f64) {
+    let mut rng = StdRng::seed_from_u64(2);
+    let mut medians: Vec<f64> = (0..2000)
+        .map(|_| {
+            let r: Vec<f64> = (0..a.len()).map(|_| a[rng.gen_range(0..a.len())]).collect();
+            quantile(&r, 0.5)
+        })
+        .collect();
+    medians.sort_by(f64::total_cmp);
+    (quantile(&medians, 0.025), quantile(&medians, 0.975))
+}
+
 fn release_plugins() -> PathBuf {
     let dir = workspace_root().join("target/release");
     let lib = dir.join(format!(
@@ -249,16 +266,7 @@ fn main() {
             continue;
         }
         let lib = registry.get(name).unwrap();
-        // The same surrogate and dynamics, called directly; made first, so
-        // that each K's first filter call follows the open directly.
-        let mut direct_config: serde_json::Value = serde_json::from_str(config).unwrap();
-        direct_config["threads"] = 1.into();
-        let mut direct = lib.create(&direct_config.to_string()).unwrap();
-        direct
-            .fit(&train.view(n_train), 0, &mut oodtool_sdk::NoProgress)
-            .unwrap();
-        let mut dynamics = Bundle::open(&dir, BundleOptions::default()).unwrap();
-        let control = dynamics.manifest.control.clone();
+        let control = b.manifest.control.clone();
         let open = || {
             let bundle = Bundle::open(&dir, BundleOptions::default()).unwrap();
             let spec = FitSpec {
@@ -277,54 +285,76 @@ fn main() {
             .unwrap()
         };
         for k in [1usize, 16, 64] {
-            // A fresh filter per K: its first call is the first after open.
+            // Fresh filters per K: the first call after each open. One call
+            // is one sample, so it is taken over OPENS opens.
+            let first_call = |filter: &Filter| {
+                let t0 = Instant::now();
+                filter
+                    .filter(
+                        &states.z[..DZ],
+                        &states.u[..DU],
+                        &Candidates::Uniform { k, seed: 0 },
+                        alpha,
+                    )
+                    .unwrap();
+                t0.elapsed().as_secs_f64()
+            };
+            let mut firsts = Vec::new();
+            for _ in 1..OPENS {
+                firsts.push(first_call(&open()));
+            }
             let filter = open();
+            firsts.push(first_call(&filter));
             let tau = filter.threshold(alpha).unwrap().tau;
             let mut filter_t = Vec::new();
             let mut overhead_t = Vec::new();
             let mut py_t = Vec::new();
-            let mut first = None;
+            let step = |c: usize| {
+                let s = c % states.n;
+                let t0 = Instant::now();
+                filter
+                    .filter(
+                        &states.z[s * DZ..(s + 1) * DZ],
+                        &states.u[s * DU..(s + 1) * DU],
+                        &Candidates::Uniform { k, seed: c as u64 },
+                        alpha,
+                    )
+                    .unwrap();
+                t0.elapsed().as_secs_f64()
+            };
+            // The same dynamics run and surrogate call, made directly on
+            // the filter's own sessions and instance.
+            let direct = |c: usize| {
+                let s = c % states.n;
+                let z = &states.z[s * DZ..(s + 1) * DZ];
+                let u = &states.u[s * DU..(s + 1) * DU];
+                // The candidates the filter draws.
+                let zs: Vec<f32> = z.iter().copied().cycle().take((k + 1) * DZ).collect();
+                let mut us = u.to_vec();
+                us.extend(oodtool::filter::uniform(&control, k, c as u64, 0));
+                let t0 = Instant::now();
+                let zp = filter.with_bundle(|b| b.predict(k + 1, &zs, &us).unwrap());
+                let t = Transitions::new(k + 1, DZ, DU, &zs, &us, &zp).unwrap();
+                let mut out = vec![0.0f32; k + 1];
+                filter.with_surrogate(|s| s.score(&t, &mut out).unwrap());
+                t0.elapsed().as_secs_f64()
+            };
             for round in 0..ROUNDS {
+                // The filter alone, as the Python side runs alone.
                 for c in 0..CALLS {
-                    let s = c % states.n;
-                    let z = &states.z[s * DZ..(s + 1) * DZ];
-                    let u = &states.u[s * DU..(s + 1) * DU];
-                    let seed = c as u64;
-                    // The candidates the filter draws, for the direct calls.
-                    let zs: Vec<f32> = z.iter().copied().cycle().take((k + 1) * DZ).collect();
-                    let mut us = u.to_vec();
-                    us.extend(oodtool::filter::uniform(&control, k, seed, 0));
-                    let through_filter = || {
-                        let t0 = Instant::now();
-                        filter
-                            .filter(z, u, &Candidates::Uniform { k, seed }, alpha)
-                            .unwrap();
-                        t0.elapsed().as_secs_f64()
-                    };
-                    let mut direct_calls = || {
-                        let t0 = Instant::now();
-                        let zp = dynamics.predict(k + 1, &zs, &us).unwrap();
-                        let t_dyn = t0.elapsed().as_secs_f64();
-                        let t = Transitions::new(k + 1, DZ, DU, &zs, &us, &zp).unwrap();
-                        let mut out = vec![0.0f32; k + 1];
-                        let t0 = Instant::now();
-                        direct.score(&t, &mut out).unwrap();
-                        (t_dyn, t0.elapsed().as_secs_f64())
-                    };
-                    // Alternate which goes first, so that neither inherits
-                    // the other's warm caches every time.
-                    let (dt, (t_dyn, t_score)) = if c % 2 == 0 {
-                        let dt = through_filter();
-                        (dt, direct_calls())
+                    filter_t.push(step(c));
+                }
+                // The overhead: each call against the same work done
+                // directly, in alternating order.
+                for c in 0..CALLS {
+                    let (dt, direct_dt) = if c % 2 == 0 {
+                        let dt = step(c);
+                        (dt, direct(c))
                     } else {
-                        let d = direct_calls();
-                        (through_filter(), d)
+                        let d = direct(c);
+                        (step(c), d)
                     };
-                    if first.is_none() {
-                        first = Some(dt);
-                    }
-                    filter_t.push(dt);
-                    overhead_t.push(dt - t_dyn - t_score);
+                    overhead_t.push(dt - direct_dt);
                 }
                 if let Some(p) = python_steps(&dir, name, k, tau) {
                     py_t.extend(p);
@@ -333,12 +363,16 @@ fn main() {
             }
             let med = quantile(&filter_t, 0.5);
             let overhead = quantile(&overhead_t, 0.5);
+            let (olo, ohi) = median_interval(&overhead_t);
             print!(
-                "  {name:<8} K = {k:>2}: median {:>8.1} us  p99 {:>8.1} us  first/median {:.2}  overhead {:>6.1} us",
+                "  {name:<8} K = {k:>2}: median {:>8.1} us  p99 {:>8.1} us  first/median {:.2} (max {:.2})  overhead {:>6.1} us [{:.0}, {:.0}]",
                 med * 1e6,
                 quantile(&filter_t, 0.99) * 1e6,
-                first.unwrap() / med,
-                overhead * 1e6
+                quantile(&firsts, 0.5) / med,
+                quantile(&firsts, 1.0) / med,
+                overhead * 1e6,
+                olo * 1e6,
+                ohi * 1e6
             );
             if py_t.is_empty() {
                 println!();

@@ -207,6 +207,19 @@ impl Set {
     }
 }
 
+/// Copies an `.npz` file without its `meta.*` entries, as a tool other
+/// than `oodtool encode` would write it.
+pub fn strip_meta(from: &Path, to: &Path) {
+    let mut npz = oodtool::npz::Npz::open(from).unwrap();
+    let mut w = NpzWriter::new(std::fs::File::create(to).unwrap());
+    for key in npz.names().to_vec() {
+        if !oodtool::npz::is_meta(&key) {
+            npz.any(&key).unwrap().write(&mut w, &key).unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
+
 /// A committed world-model fixture under `models/fixtures`.
 pub fn model_fixture(name: &str) -> PathBuf {
     workspace_root().join("models").join("fixtures").join(name)

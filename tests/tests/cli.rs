@@ -517,14 +517,31 @@ fn a_panicking_plugin_fails_closed_through_the_cli() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("deliberate panic"), "{}", stderr(&o));
+    // The instance that panicked is not asked again, so every row it
+    // would have scored is OOD, not only the rows it panics on.
     let csv = fs::read_to_string(d.join("s.csv")).unwrap();
+    assert_eq!(csv.lines().skip(1).count(), set.n);
     for (i, line) in csv.lines().skip(1).enumerate() {
-        if set.z_pred[i * 4] > 1.0 {
-            assert!(line.ends_with(",inf,0,1"), "row {i}: {line}");
-        } else {
-            assert!(!line.contains("inf"), "row {i}: {line}");
-        }
+        assert!(line.ends_with(",inf,0,1"), "row {i}: {line}");
     }
+    // A new process has a new instance: rows it can score are scored.
+    let o = oodtool(
+        d,
+        &[
+            "score",
+            "--plugin-dir",
+            &fx,
+            "--detector",
+            "det",
+            "--data",
+            "calm.npz",
+            "--out",
+            "c.csv",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = fs::read_to_string(d.join("c.csv")).unwrap();
+    assert!(csv.lines().skip(1).all(|l| !l.contains("inf")), "{csv}");
 }
 
 #[test]

@@ -252,8 +252,11 @@ fn ensemble_decisions_equal_brute_force() {
     plugin_brute("ensemble", r#"{"members": 4, "width": 16, "epochs": 5}"#);
 }
 
+/// A plugin instance that panicked is not trusted again: the call that
+/// panics fails closed for every transition in it, and so does every later
+/// call, even on transitions that a fresh instance scores.
 #[test]
-fn a_panicking_plugin_fails_closed_candidate_by_candidate() {
+fn a_panicked_plugin_instance_fails_closed_from_then_on() {
     let (train, cal, test) = kept_out();
     let controls = candidate_set();
     let z = &test.z[..test.dz];
@@ -275,22 +278,39 @@ fn a_panicking_plugin_fails_closed_candidate_by_candidate() {
     let cal = cal.rows(&keep);
     let dirs = [fixtures_dir()];
     let config = format!("{{\"panic_above\": {panic_above}}}");
-    let f = fitted_filter_on("mlp", "panicky", &config, &dirs, &[0.1], &train, &cal);
-    let mut score = |_: &[f32], _: &[f32], zp: &[f32]| {
-        if zp[0] > panic_above {
-            f32::INFINITY
-        } else {
-            zp.iter().map(|v| v * v).sum::<f32>().sqrt()
-        }
-    };
-    let d = check(&f, z, &test.u[..2], &controls, &mut score);
-    let panicked = d
-        .candidate_scores
+    let open = || fitted_filter_on("mlp", "panicky", &config, &dirs, &[0.1], &train, &cal);
+    let f = open();
+    let mut unscored = |_: &[f32], _: &[f32], _: &[f32]| f32::INFINITY;
+    let mut norm = |_: &[f32], _: &[f32], zp: &[f32]| zp.iter().map(|v| v * v).sum::<f32>().sqrt();
+
+    // The call that panics: none of its transitions is scored.
+    let d = check(&f, z, &test.u[..2], &controls, &mut unscored);
+    assert!(d.all_ood && d.reference_rejected);
+
+    // Controls this plugin scores without panicking.
+    let safe: Vec<f32> = controls
+        .chunks(2)
+        .zip(&preds)
+        .filter(|(_, p)| p[0] <= panic_above)
+        .flat_map(|(u, _)| u.to_vec())
+        .collect();
+    assert!(safe.len() >= 4);
+    let u_ref = &safe[..2];
+    let d = check(&open(), z, u_ref, &safe, &mut norm);
+    assert!(d.candidate_scores.iter().all(|s| s.is_finite()));
+
+    // The instance that panicked scores them +inf, and says why.
+    let d = check(&f, z, u_ref, &safe, &mut unscored);
+    assert!(d.all_ood);
+    let why = d
+        .warnings
         .iter()
-        .filter(|s| s.is_infinite())
-        .count();
-    assert!(panicked >= 5, "{:?}", d.candidate_scores);
-    assert!(d.candidate_scores.iter().any(|s| s.is_finite()));
+        .find_map(|w| match w {
+            Warning::Unscored { first_error, .. } => first_error.clone(),
+            _ => None,
+        })
+        .expect("an unscored warning");
+    assert!(why.contains("panicked earlier"), "{why}");
 }
 
 #[test]

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use ndarray::{Array2, Array3};
 use ndarray_npy::NpzReader;
-use oodtool_tests::{model_fixture, oodtool, stderr, stdout};
+use oodtool_tests::{model_fixture, oodtool, stderr, stdout, strip_meta};
 
 fn ok(d: &Path, args: &[&str]) -> String {
     let o = oodtool(d, args);
@@ -234,6 +234,8 @@ fn bad_replays_are_refused_clearly_and_write_nothing() {
             "te.npz",
         ],
     );
+    // Latents written elsewhere than `oodtool encode` record no bundle.
+    strip_meta(&d.join("tr.npz"), &d.join("tr_elsewhere.npz"));
     ok(
         d,
         &[
@@ -241,7 +243,7 @@ fn bad_replays_are_refused_clearly_and_write_nothing() {
             "--surrogate",
             "knn",
             "--train",
-            "tr.npz",
+            "tr_elsewhere.npz",
             "--out",
             "unbound",
             "--config",

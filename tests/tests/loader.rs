@@ -112,30 +112,32 @@ fn a_panic_in_score_is_an_error_and_the_affected_rows_fail_closed() {
     assert_eq!(err.kind, ErrorKind::Panic);
     assert!(err.message.contains("deliberate panic"), "{err}");
 
-    let scored = score_all(&mut inst, &set.view(), &vec![false; set.n], &NoReport);
-    let mut panicking = 0;
-    for i in 0..set.n {
-        let z0 = set.z_pred[i * set.dz];
-        if z0 > 0.0 {
-            panicking += 1;
-            assert!(
-                scored.failed[i] && scored.scores[i] == f32::INFINITY,
-                "row {i}"
-            );
-        } else {
-            assert!(!scored.failed[i] && scored.scores[i].is_finite(), "row {i}");
-        }
-    }
-    assert!(panicking > 10 && panicking < set.n - 10);
-    assert_eq!(scored.plugin_failures, panicking);
-    // Still alive, and the instance still works on rows it can score.
+    // The instance that panicked is not called again: every row fails
+    // closed, those it would have scored included, with the first panic
+    // named.
     let calm = set.rows(
         &(0..set.n)
             .filter(|&i| set.z_pred[i * set.dz] <= 0.0)
             .collect::<Vec<_>>(),
     );
-    let mut out = vec![0.0; calm.n];
-    inst.score(&calm.view(), &mut out).unwrap();
+    assert!(calm.n > 10 && calm.n < set.n - 10);
+    let scored = score_all(&mut inst, &calm.view(), &vec![false; calm.n], &NoReport);
+    assert!(scored.failed.iter().all(|f| *f));
+    assert!(scored.scores.iter().all(|s| *s == f32::INFINITY));
+    assert_eq!(scored.plugin_failures, calm.n);
+    let why = scored.first_error.unwrap();
+    assert!(
+        why.contains("panicked earlier") && why.contains("deliberate panic"),
+        "{why}"
+    );
+    assert!(inst.panicked().is_some());
+    // A fresh instance is trusted: the host is alive and scores the rows.
+    let mut fresh = lib.create("").unwrap();
+    fresh
+        .fit(&set.view(), 0, &mut oodtool_sdk::NoProgress)
+        .unwrap();
+    let scored = score_all(&mut fresh, &calm.view(), &vec![false; calm.n], &NoReport);
+    assert_eq!(scored.failed_count(), 0);
 }
 
 #[test]

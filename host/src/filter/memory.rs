@@ -86,6 +86,17 @@ impl Filter {
         let (dz, du) = (bundle.dz(), bundle.du());
         require(&spec.train, dz, du, "training")?;
         require(&spec.calibration, dz, du, "calibration")?;
+        let shared = crate::rowhash::shared_rows(
+            &crate::rowhash::fingerprints(&spec.train),
+            &spec.calibration,
+        );
+        if !shared.is_empty() {
+            return Err(crate::rowhash::shared_error(
+                None,
+                &shared,
+                spec.calibration.len(),
+            ));
+        }
         let mut config: serde_json::Value = if spec.config.trim().is_empty() {
             serde_json::json!({})
         } else {

@@ -225,6 +225,19 @@ impl Filter {
         &self.info
     }
 
+    /// Runs `f` on the filter's world model, holding its lock: a planner's
+    /// own rollouts through the same warmed-up sessions.
+    pub fn with_bundle<T>(&self, f: impl FnOnce(&mut Bundle) -> T) -> T {
+        f(&mut lock(&self.bundle))
+    }
+
+    /// Runs `f` on the filter's surrogate instance, holding its lock. Its
+    /// raw scores do not fail closed: non-finite inputs, errors and NaN
+    /// scores are the caller's to handle, as the verbs do.
+    pub fn with_surrogate<T>(&self, f: impl FnOnce(&mut SurrogateInstance) -> T) -> T {
+        f(&mut lock(&self.surrogate))
+    }
+
     /// Notes from opening: a plugin version that differs from the one that
     /// fitted the detector, a warm-up that failed.
     pub fn notes(&self) -> &[Warning] {

@@ -13,7 +13,7 @@ use ndarray_npy::NpzWriter;
 
 use super::bundle::{Bundle, ObsData};
 use super::manifest::Dtype;
-use crate::npz::{AnyArray, Npz};
+use crate::npz::{self, AnyArray, Npz};
 use crate::progress::Report;
 use crate::{Error, Result};
 
@@ -356,11 +356,22 @@ pub fn encode_file(
     let (dz, du, m) = (bundle.dz(), bundle.du(), enc.rows.len());
     let mut extra = Vec::new();
     for key in &enc.summary.passthrough {
+        if npz::is_meta(key) {
+            continue;
+        }
         let a = npz.any(key)?;
         if a.rows() == enc.summary.steps {
             extra.push((key.clone(), a.select_rows(&enc.rows)));
         }
     }
+    // The observation file's metadata goes through; the bundle's hash is
+    // this encoding's own.
+    extra.extend(
+        npz.meta_entries()?
+            .into_iter()
+            .filter(|(k, _)| k != npz::BUNDLE_SHA256),
+    );
+    let bundle_sha256 = npz::meta_text(&bundle.sha256);
     crate::fileio::write_atomic_file(out, |file| {
         let e = |e: ndarray_npy::WriteNpzError| std::io::Error::other(e.to_string());
         let mut w = NpzWriter::new(file);
@@ -381,6 +392,7 @@ pub fn encode_file(
         for (key, a) in &extra {
             a.write(&mut w, key).map_err(e)?;
         }
+        w.add_array(npz::BUNDLE_SHA256, &bundle_sha256).map_err(e)?;
         w.finish().map_err(e)?;
         Ok(())
     })?;

@@ -1,7 +1,10 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use oodtool::{fit::calibrate, Alpha};
+use oodtool::{
+    fit::{calibrate, CalibrateOptions},
+    Alpha,
+};
 use serde_json::json;
 
 use super::{progress::Bars, PluginArgs};
@@ -12,8 +15,15 @@ use super::{progress::Bars, PluginArgs};
 /// training data, e.g. by `oodtool split`) and stores the scores in the
 /// detector, replacing any earlier calibration. For each alpha the threshold
 /// is the k-th smallest score, k = ceil((n+1)(1-alpha)); then at most an
-/// alpha fraction of exchangeable in-distribution transitions is rejected, in
-/// expectation.
+/// alpha fraction of in-distribution transitions is rejected, in expectation
+/// over calibration and test data that are exchangeable (whole episodes
+/// split apart, one row per transition).
+///
+/// Refused, with nothing written: the training file, or data sharing rows
+/// with it; data that `oodtool encode` recorded as encoded by another world
+/// model than the detector's; several sampled successors per transition
+/// (unless --allow-sampled-rows); an alpha whose threshold is +inf (unless
+/// --allow-infinite-threshold).
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
     #[arg(long, value_name = "DIR")]
@@ -30,6 +40,14 @@ pub struct CalibrateArgs {
     /// `score` and the filter refuse such an alpha without the same flag.
     #[arg(long)]
     pub allow_infinite_threshold: bool,
+    /// Calibrate on several sampled successors of each transition (a
+    /// `sample` key, from `encode --samples`). Risk: draws of one
+    /// transition are correlated, so the calibration scores are not
+    /// exchangeable with test transitions and the false-rejection bound no
+    /// longer holds; calibrate on encoded means or one draw per transition
+    /// instead.
+    #[arg(long)]
+    pub allow_sampled_rows: bool,
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -41,13 +59,19 @@ pub fn run(args: CalibrateArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.detector,
         &args.data,
         &args.alpha,
-        args.allow_infinite_threshold,
+        CalibrateOptions {
+            allow_infinite_threshold: args.allow_infinite_threshold,
+            allow_sampled_rows: args.allow_sampled_rows,
+        },
         &mut args.model.loader()?,
         &plugins.registry(),
         &Bars::new(),
     )?;
     if let Some(note) = &result.version_note {
         eprintln!("note: {note}");
+    }
+    for w in &result.warnings {
+        eprintln!("warning: {w}");
     }
     for t in result.thresholds.iter().filter(|t| t.is_infinite()) {
         eprintln!(

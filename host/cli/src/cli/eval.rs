@@ -49,6 +49,9 @@ pub fn run(args: EvalArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &plugins.registry(),
         &Bars::new(),
     )?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
     if report.unscorable > 0 {
         eprintln!(
             "warning: {} rows could not be scored and count as OOD",

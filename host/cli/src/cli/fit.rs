@@ -73,6 +73,14 @@ pub fn run(args: FitArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         req.out.display()
     );
     println!("config: {}", meta.config);
+    match &meta.model_sha256 {
+        Some(h) => {
+            println!("world model: sha256 {h} (scoring data encoded by another model is refused)")
+        }
+        None => {
+            println!("world model: none recorded (the data came from outside `oodtool encode`)")
+        }
+    }
     println!(
         "next: oodtool calibrate --detector {} --data CAL.npz --alpha 0.1",
         req.out.display()

@@ -48,6 +48,9 @@ pub fn run(args: ScoreArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     if let Some(note) = &table.version_note {
         eprintln!("note: {note}");
     }
+    if let Some(w) = &table.data_warning {
+        eprintln!("warning: {w}");
+    }
     let s = &table.scored;
     if s.failed_count() > 0 {
         eprintln!(
