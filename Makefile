@@ -13,7 +13,7 @@ OODTOOL := target/debug/oodtool
 ORT_VERSION := 1.31.1
 ORT_LIB := deps/onnxruntime/libonnxruntime.so
 
-.PHONY: deps build fixtures fixtures-models demo test lint bench
+.PHONY: deps build fixtures fixtures-models demo test lint bench install-capi
 
 deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -71,6 +71,18 @@ test: build fixtures $(PYENV)/bin/python
 lint: deps
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
+
+# The C library, its header and pkg-config file under PREFIX
+# (host/capi/README.md).
+PREFIX ?= /usr/local
+CAPI_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' host/capi/Cargo.toml)
+install-capi: deps
+	$(CARGO) build --release --locked -p oodtool-capi
+	install -d $(PREFIX)/include $(PREFIX)/lib/pkgconfig
+	install -m 644 host/capi/include/oodtool.h $(PREFIX)/include/
+	install -m 755 target/release/liboodtool_c.so $(PREFIX)/lib/
+	install -m 644 target/release/liboodtool_c.a $(PREFIX)/lib/
+	sed -e 's|@PREFIX@|$(PREFIX)|' -e 's|@VERSION@|$(CAPI_VERSION)|' host/capi/oodtool.pc.in > $(PREFIX)/lib/pkgconfig/oodtool.pc
 
 # Release build of FAISS is a second 5-minute compile.
 bench: deps $(PYENV)/bin/python

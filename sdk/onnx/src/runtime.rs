@@ -2,9 +2,11 @@
 //! time (`load-dynamic`): the library comes from the `onnxruntime` wheel on
 //! PyPI, which `make deps` unpacks into `deps/onnxruntime/`.
 //!
-//! Search order: `ORT_DYLIB_PATH`; `deps/onnxruntime/` of the source tree the
-//! binary was built from (found from the executable's place in `target/` and
-//! from the build-time path); the folder holding the executable.
+//! Search order: a library named by the embedding program ([`use_library`]:
+//! the C API's option, the Python package's `onnxruntime` wheel);
+//! `ORT_DYLIB_PATH`; `deps/onnxruntime/` of the source tree the binary was
+//! built from (found from the executable's place in `target/` and from the
+//! build-time path); the folder holding the executable.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -26,9 +28,40 @@ fn lib_name() -> String {
     )
 }
 
+static CHOSEN: OnceLock<PathBuf> = OnceLock::new();
+
+/// Names the library to load, ahead of the search order. Refused once the
+/// runtime has started from another library, or another was named.
+pub fn use_library(path: &Path) -> Result<(), Error> {
+    let chosen = CHOSEN.get_or_init(|| path.to_owned());
+    if chosen != path {
+        return Err(Error::Runtime(format!(
+            "ONNX Runtime is already set to {} in this process; cannot switch to {}",
+            chosen.display(),
+            path.display()
+        )));
+    }
+    if let Some(Ok(_)) = ENV.get() {
+        if STARTED_FROM.get().map(PathBuf::as_path) != Some(path) {
+            return Err(Error::Runtime(format!(
+                "ONNX Runtime already started from {} in this process; cannot switch to {}",
+                STARTED_FROM
+                    .get()
+                    .map_or("?".into(), |p| p.display().to_string()),
+                path.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Candidate paths, in search order.
 pub fn candidates() -> Vec<PathBuf> {
     let mut out = Vec::new();
+    if let Some(p) = CHOSEN.get() {
+        out.push(p.clone());
+        return out;
+    }
     if let Some(p) = std::env::var_os(ORT_ENV).filter(|p| !p.is_empty()) {
         out.push(PathBuf::from(p));
         return out;
@@ -55,6 +88,7 @@ pub fn candidates() -> Vec<PathBuf> {
 }
 
 static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
+static STARTED_FROM: OnceLock<PathBuf> = OnceLock::new();
 
 /// The process-wide ONNX Runtime environment, started on first use.
 pub fn environment() -> Result<&'static Environment, Error> {
@@ -74,6 +108,7 @@ fn start() -> Result<Environment, String> {
             tried.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
         ));
     };
+    let _ = STARTED_FROM.set(path.clone());
     let builder = ort::init_from(path).map_err(|e| {
         format!("cannot use {} as ONNX Runtime: {e}; oodtool needs ONNX Runtime {ORT_VERSION}.x (set {ORT_ENV}, or run `make deps`)", path.display())
     })?;

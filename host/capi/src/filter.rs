@@ -1,0 +1,498 @@
+//! The filter handle: open, free, its calibration, and the verbs.
+
+use std::ffi::c_char;
+use std::sync::{Arc, Mutex};
+
+use oodtool::filter::{Candidates, Choice, Decision, Filter, FilterOptions, PluginSearch, Threads};
+use oodtool::Alpha;
+
+use crate::{copy_out, guard, path, put, slice, write_message, Fail, OodStatus, Outcome};
+
+/// A bundle, a detector and its calibration, bound together
+/// (`oodtool::filter::Filter`). Shareable across threads.
+pub struct OodFilter {
+    pub(crate) filter: Arc<Filter>,
+    last_error: Mutex<String>,
+}
+
+impl OodFilter {
+    pub(crate) fn record(&self, message: &str) {
+        *self.last_error.lock().unwrap_or_else(|p| p.into_inner()) = message.to_owned();
+    }
+}
+
+/// How `ood_filter_open` finds plugins and ONNX Runtime, and the risks it
+/// accepts. Start from `ood_open_options_default()`.
+#[repr(C)]
+pub struct OodOpenOptions {
+    /// Folders to load plugins from, `n_plugin_dirs` of them; only these
+    /// are searched. With none, the documented search order:
+    /// `OODTOOL_PLUGIN_PATH`, the per-user data folder, the executable's
+    /// folder.
+    pub plugin_dirs: *const *const c_char,
+    pub n_plugin_dirs: usize,
+    /// The libonnxruntime to load, or NULL for the search order
+    /// (`ORT_DYLIB_PATH`, then `deps/onnxruntime/` of the source tree). The
+    /// first filter opened in a process decides; a later, different path is
+    /// refused.
+    pub onnxruntime_path: *const c_char,
+    /// ONNX Runtime intra-op threads for the world model (default 1).
+    pub onnx_threads: usize,
+    /// The surrogate's `threads` setting, where its plugin has one
+    /// (default 1; 0 keeps the detector's).
+    pub surrogate_threads: usize,
+    /// Accept a detector that records no world model. Risk: nothing shows
+    /// that its latents come from this bundle.
+    pub allow_unbound_detector: bool,
+    /// Accept a calibrated alpha whose threshold is +inf. Risk: the filter
+    /// never rejects anything at that alpha.
+    pub allow_infinite_threshold: bool,
+}
+
+/// The defaults: the plugin search order, ONNX Runtime from its search
+/// order, one thread each, no risks accepted.
+#[no_mangle]
+pub extern "C" fn ood_open_options_default() -> OodOpenOptions {
+    OodOpenOptions {
+        plugin_dirs: std::ptr::null(),
+        n_plugin_dirs: 0,
+        onnxruntime_path: std::ptr::null(),
+        onnx_threads: 1,
+        surrogate_threads: 1,
+        allow_unbound_detector: false,
+        allow_infinite_threshold: false,
+    }
+}
+
+unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
+    // SAFETY: the caller promises `n_plugin_dirs` strings.
+    let dirs = unsafe { slice(o.plugin_dirs, o.n_plugin_dirs, "plugin_dirs")? };
+    let dirs = dirs
+        .iter()
+        .map(|&d| unsafe { path(d, "plugin_dirs[i]") })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut options = FilterOptions::with_plugin_dirs(dirs.clone());
+    if dirs.is_empty() {
+        options.plugins = PluginSearch::SearchOrder(Default::default());
+    }
+    options.threads = Threads {
+        onnx: o.onnx_threads,
+        surrogate: o.surrogate_threads,
+    };
+    options.allow_unbound_detector = o.allow_unbound_detector;
+    options.allow_infinite_threshold = o.allow_infinite_threshold;
+    if !o.onnxruntime_path.is_null() {
+        let lib = unsafe { path(o.onnxruntime_path, "onnxruntime_path")? };
+        oodtool_onnx::runtime::use_library(&lib)
+            .map_err(|e| Fail::new(OodStatus::Usage, e.to_string()))?;
+    }
+    Ok(options)
+}
+
+/// Opens the bundle folder and the calibrated detector folder, checks that
+/// they belong together, and warms up. On success `*out` holds a handle to
+/// free with `ood_filter_free`; on failure the message goes to `error`
+/// (`error_len` bytes, truncated, NUL-terminated; NULL to skip). `options`
+/// may be NULL for the defaults.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_open(
+    bundle_dir: *const c_char,
+    detector_dir: *const c_char,
+    options: *const OodOpenOptions,
+    out: *mut *mut OodFilter,
+    error: *mut c_char,
+    error_len: usize,
+) -> OodStatus {
+    let record = |m: &str| {
+        unsafe { write_message(m, error, error_len) };
+    };
+    guard(record, || unsafe {
+        let bundle = path(bundle_dir, "bundle_dir")?;
+        let detector = path(detector_dir, "detector_dir")?;
+        if out.is_null() {
+            return Err(Fail::null("out"));
+        }
+        let defaults = ood_open_options_default();
+        let o = if options.is_null() {
+            &defaults
+        } else {
+            &*options
+        };
+        let filter = Filter::open(&bundle, &detector, &filter_options(o)?)?;
+        let handle = Box::new(OodFilter {
+            filter: Arc::new(filter),
+            last_error: Mutex::new(String::new()),
+        });
+        out.write(Box::into_raw(handle));
+        Ok(())
+    })
+}
+
+/// Frees a filter handle (NULL is ignored). Free its observers first.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_free(filter: *mut OodFilter) {
+    if !filter.is_null() {
+        // SAFETY: the pointer came from ood_filter_open and is freed once.
+        let _ = std::panic::catch_unwind(|| drop(unsafe { Box::from_raw(filter) }));
+    }
+}
+
+/// Copies the handle's last failure message into `buf` (`len` bytes,
+/// truncated, NUL-terminated); returns the message's full length.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_last_error(
+    filter: *const OodFilter,
+    buf: *mut c_char,
+    len: usize,
+) -> usize {
+    let Some(f) = (unsafe { filter.as_ref() }) else {
+        return unsafe { write_message("the filter handle is NULL", buf, len) };
+    };
+    let message = f
+        .last_error
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .clone();
+    unsafe { write_message(&message, buf, len) }
+}
+
+/// Runs `f` on the filter behind `handle`, recording a failure there.
+pub(crate) unsafe fn with_filter(
+    handle: *const OodFilter,
+    f: impl FnOnce(&OodFilter) -> Outcome,
+) -> OodStatus {
+    let Some(h) = (unsafe { handle.as_ref() }) else {
+        return OodStatus::NullArgument;
+    };
+    guard(|m| h.record(m), || f(h))
+}
+
+fn alpha(a: f64) -> Result<Alpha, Fail> {
+    Alpha::new(a).map_err(Fail::from)
+}
+
+/// The latent and control dimensions.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_dims(
+    filter: *const OodFilter,
+    dz: *mut usize,
+    du: *mut usize,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let info = h.filter.info();
+            put(dz, info.dz, "dz")?;
+            put(du, info.du, "du")
+        })
+    }
+}
+
+/// The calibrated alphas, in calibration order: `*n` is set to their count,
+/// and up to `cap` are written to `out`.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_alphas(
+    filter: *const OodFilter,
+    out: *mut f64,
+    cap: usize,
+    n: *mut usize,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let alphas: Vec<f64> = h.filter.alphas().iter().map(|a| a.get()).collect();
+            put(n, alphas.len(), "n")?;
+            copy_out(&alphas, out, cap, "out", false)
+        })
+    }
+}
+
+/// The threshold tau at a calibrated alpha.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_threshold(
+    filter: *const OodFilter,
+    alpha_level: f64,
+    tau: *mut f32,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let t = h.filter.threshold(alpha(alpha_level)?)?;
+            put(tau, t.tau, "tau")
+        })
+    }
+}
+
+/// The conformal p-value (1 + #{calibration scores >= s}) / (n + 1) of a
+/// score; 0 for NaN.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_p_value(
+    filter: *const OodFilter,
+    score: f32,
+    p_value: *mut f64,
+) -> OodStatus {
+    unsafe { with_filter(filter, |h| put(p_value, h.filter.p_value(score), "p_value")) }
+}
+
+/// Which controls a verb scores besides the reference.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OodCandidateKind {
+    /// `controls`, row-major [n_controls, Du].
+    Explicit = 0,
+    /// `k` controls uniform within the bundle's bounds, drawn from
+    /// (`seed`, state index) alone.
+    Uniform = 1,
+    /// The bundle's declared discrete control set.
+    Discrete = 2,
+}
+
+/// A candidate specification; `kind` is an `OodCandidateKind`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct OodCandidates {
+    pub kind: u32,
+    pub controls: *const f32,
+    pub n_controls: usize,
+    pub k: usize,
+    pub seed: u64,
+}
+
+unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidates<'a>, Fail> {
+    let Some(c) = (unsafe { c.as_ref() }) else {
+        return Err(Fail::null("candidates"));
+    };
+    const EXPLICIT: u32 = OodCandidateKind::Explicit as u32;
+    const UNIFORM: u32 = OodCandidateKind::Uniform as u32;
+    const DISCRETE: u32 = OodCandidateKind::Discrete as u32;
+    Ok(match c.kind {
+        EXPLICIT => {
+            let len = c
+                .n_controls
+                .checked_mul(du)
+                .ok_or_else(|| Fail::new(OodStatus::Usage, "n_controls * Du overflows"))?;
+            Candidates::Explicit(unsafe { slice(c.controls, len, "candidates.controls")? })
+        }
+        UNIFORM => Candidates::Uniform {
+            k: c.k,
+            seed: c.seed,
+        },
+        DISCRETE => Candidates::Discrete,
+        other => {
+            return Err(Fail::new(
+                OodStatus::Usage,
+                format!("candidates.kind {other} is not an OodCandidateKind"),
+            ))
+        }
+    })
+}
+
+/// How many candidates `candidates` gives (for sizing the buffers).
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_candidate_count(
+    filter: *const OodFilter,
+    candidates_spec: *const OodCandidates,
+    k: *mut usize,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let info = h.filter.info();
+            let n = match candidates(candidates_spec, info.du)? {
+                Candidates::Explicit(set) => set.len() / info.du,
+                Candidates::Uniform { k, .. } => k,
+                Candidates::Discrete => info.control.discrete.as_ref().map_or(0, Vec::len),
+            };
+            put(k, n, "k")
+        })
+    }
+}
+
+/// Scores each candidate control from the state `z` (`z_len` = Dz): up to
+/// `cap` scores (+inf where unscorable), p-values and OOD flags (0/1) at
+/// `alpha`; `p_values`, `ood` and `controls_out` (cap * Du, the candidates
+/// themselves) may be NULL. `*n` is set to the number of candidates.
+#[no_mangle]
+pub unsafe extern "C" fn ood_score_controls(
+    filter: *const OodFilter,
+    z: *const f32,
+    z_len: usize,
+    candidates_spec: *const OodCandidates,
+    alpha_level: f64,
+    scores: *mut f32,
+    p_values: *mut f64,
+    ood: *mut u8,
+    controls_out: *mut f32,
+    cap: usize,
+    n: *mut usize,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let du = h.filter.info().du;
+            let z = slice(z, z_len, "z")?;
+            let cands = candidates(candidates_spec, du)?;
+            let s = h.filter.score_controls(z, &cands, alpha(alpha_level)?)?;
+            put(n, s.scores.len(), "n")?;
+            copy_out(&s.scores, scores, cap, "scores", false)?;
+            copy_out(&s.p_values, p_values, cap, "p_values", true)?;
+            let flags: Vec<u8> = s.ood.iter().map(|&o| u8::from(o)).collect();
+            copy_out(&flags, ood, cap, "ood", true)?;
+            copy_out(
+                &s.controls,
+                controls_out,
+                cap.saturating_mul(du),
+                "controls_out",
+                true,
+            )
+        })
+    }
+}
+
+/// One step of the safety filter.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default)]
+pub struct OodDecision {
+    /// -1: the reference control is kept; otherwise the candidate executed.
+    pub chosen: i64,
+    pub reference_rejected: bool,
+    pub reference_score: f32,
+    pub reference_p_value: f64,
+    /// The lowest-scoring candidate (lowest index among ties), named even
+    /// when the reference is kept or every candidate is OOD.
+    pub best_candidate: usize,
+    pub best_score: f32,
+    pub tau: f32,
+    /// Every candidate is OOD: the control is only the least OOD one, and
+    /// the planner should take its fallback.
+    pub all_ood: bool,
+    pub n_candidates: usize,
+    /// Warnings the Rust API returned (controls outside the bounds,
+    /// unscorable transitions, plugin version notes).
+    pub n_warnings: usize,
+}
+
+impl From<&Decision> for OodDecision {
+    fn from(d: &Decision) -> Self {
+        OodDecision {
+            chosen: match d.choice {
+                Choice::Reference => -1,
+                Choice::Candidate(i) => i as i64,
+            },
+            reference_rejected: d.reference_rejected,
+            reference_score: d.reference_score,
+            reference_p_value: d.reference_p_value,
+            best_candidate: d.best_candidate,
+            best_score: d.best_score,
+            tau: d.tau,
+            all_ood: d.all_ood,
+            n_candidates: d.candidate_scores.len(),
+            n_warnings: d.warnings.len(),
+        }
+    }
+}
+
+/// The one-step safety filter: keeps `u_ref` (`u_len` = Du) when its
+/// transition from `z` scores at or below tau, else the lowest-scoring
+/// candidate. The control to execute goes to `control_out` (Du values);
+/// the candidates' scores to `candidate_scores` (up to `scores_cap`; may be
+/// NULL).
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter(
+    filter: *const OodFilter,
+    z: *const f32,
+    z_len: usize,
+    u_ref: *const f32,
+    u_len: usize,
+    candidates_spec: *const OodCandidates,
+    alpha_level: f64,
+    decision: *mut OodDecision,
+    control_out: *mut f32,
+    control_len: usize,
+    candidate_scores: *mut f32,
+    scores_cap: usize,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let du = h.filter.info().du;
+            let z = slice(z, z_len, "z")?;
+            let u_ref = slice(u_ref, u_len, "u_ref")?;
+            let cands = candidates(candidates_spec, du)?;
+            let d = h.filter.filter(z, u_ref, &cands, alpha(alpha_level)?)?;
+            copy_out(&d.control, control_out, control_len, "control_out", false)?;
+            copy_out(
+                &d.candidate_scores,
+                candidate_scores,
+                scores_cap,
+                "candidate_scores",
+                true,
+            )?;
+            put(decision, OodDecision::from(&d), "decision")
+        })
+    }
+}
+
+/// The filter over `n_states` states at once: `z` [n_states, Dz], `u_ref`
+/// [n_states, Du]; `decisions` gets n_states entries and `controls_out`
+/// [n_states, Du] the controls to execute. With uniform candidates, state
+/// i draws from (seed, i).
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_batch(
+    filter: *const OodFilter,
+    z: *const f32,
+    u_ref: *const f32,
+    n_states: usize,
+    candidates_spec: *const OodCandidates,
+    alpha_level: f64,
+    decisions: *mut OodDecision,
+    controls_out: *mut f32,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let info = h.filter.info();
+            let (dz, du) = (info.dz, info.du);
+            let overflow = || Fail::new(OodStatus::Usage, "n_states is too large");
+            let z = slice(z, n_states.checked_mul(dz).ok_or_else(overflow)?, "z")?;
+            let u_ref = slice(u_ref, n_states * du, "u_ref")?;
+            let cands = candidates(candidates_spec, du)?;
+            let out = h
+                .filter
+                .filter_batch(z, u_ref, &cands, alpha(alpha_level)?)?;
+            let flat: Vec<OodDecision> = out.iter().map(OodDecision::from).collect();
+            let controls: Vec<f32> = out.iter().flat_map(|d| d.control.iter().copied()).collect();
+            copy_out(&flat, decisions, n_states, "decisions", false)?;
+            copy_out(
+                &controls,
+                controls_out,
+                n_states * du,
+                "controls_out",
+                false,
+            )
+        })
+    }
+}
+
+/// Whether `z` lies in the avoid set at `alpha`: every candidate's score is
+/// above tau. The lowest-scoring candidate and its score come with it.
+#[no_mangle]
+pub unsafe extern "C" fn ood_in_avoid_set(
+    filter: *const OodFilter,
+    z: *const f32,
+    z_len: usize,
+    candidates_spec: *const OodCandidates,
+    alpha_level: f64,
+    in_avoid_set: *mut bool,
+    best_candidate: *mut usize,
+    best_score: *mut f32,
+) -> OodStatus {
+    unsafe {
+        with_filter(filter, |h| {
+            let z = slice(z, z_len, "z")?;
+            let cands = candidates(candidates_spec, h.filter.info().du)?;
+            let a = h.filter.in_avoid_set(z, &cands, alpha(alpha_level)?)?;
+            put(in_avoid_set, a.in_avoid_set, "in_avoid_set")?;
+            if !best_candidate.is_null() {
+                put(best_candidate, a.best_candidate, "best_candidate")?;
+            }
+            if !best_score.is_null() {
+                put(best_score, a.best_score, "best_score")?;
+            }
+            Ok(())
+        })
+    }
+}
