@@ -13,7 +13,7 @@ OODTOOL := target/debug/oodtool
 ORT_VERSION := 1.31.1
 ORT_LIB := deps/onnxruntime/libonnxruntime.so
 
-.PHONY: deps build fixtures fixtures-models demo test lint bench install-capi
+.PHONY: deps build fixtures fixtures-models demo test lint bench install-capi python-package
 
 deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -67,6 +67,17 @@ demo: build
 test: build fixtures $(PYENV)/bin/python
 	$(CARGO) test --workspace --locked
 	$(PYENV)/bin/python -m pytest -q models/tests
+	@$(MAKE) --no-print-directory python-package
+
+# The Python package as host/python/README.md installs it: a fresh venv,
+# one pip install (maturin builds the extension in release), then its tests
+# and the example planner. The built-in plugins come from target/.
+PYPKG := target/pyvenv
+python-package: build
+	rm -rf $(PYPKG) && python3 -m venv $(PYPKG)
+	@start=$$(date +%s); $(PYPKG)/bin/pip install --quiet "./host/python[test]" && \
+	  echo "pip install ./host/python: $$(( $$(date +%s) - start )) s"
+	$(PYPKG)/bin/python -m pytest -q host/python/tests
 
 lint: deps
 	$(CARGO) fmt --all -- --check
