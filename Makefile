@@ -96,6 +96,6 @@ install-capi: deps
 	sed -e 's|@PREFIX@|$(PREFIX)|' -e 's|@VERSION@|$(CAPI_VERSION)|' host/capi/oodtool.pc.in > $(PREFIX)/lib/pkgconfig/oodtool.pc
 
 # Release build of FAISS is a second 5-minute compile.
-bench: deps $(PYENV)/bin/python
-	$(CARGO) build --release --locked -p oodtool-knn -p oodtool-fm -p oodtool-ensemble
+bench: deps $(PYENV)/bin/python fixtures python-package
+	$(CARGO) build --release --locked -p oodtool-knn -p oodtool-fm -p oodtool-ensemble -p oodtool-capi
 	$(CARGO) bench --locked -p oodtool-tests
