@@ -25,6 +25,7 @@ pub mod metrics;
 pub mod npz;
 pub mod output;
 pub mod permissions;
+pub mod perturb;
 pub mod progress;
 pub mod rowhash;
 pub mod scoring;

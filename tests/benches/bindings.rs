@@ -72,15 +72,27 @@ fn times(mut cmd: Command) -> Option<Vec<f64>> {
     )
 }
 
-fn rust_times(
-    bundle: &Path,
-    detector: &Path,
-    plugins: &Path,
-    z: &[f32],
-    u: &[f32],
+/// One measured configuration.
+struct Case<'a> {
+    bundle: &'a Path,
+    detector: &'a Path,
+    plugins: &'a Path,
+    z: &'a [f32],
+    u: &'a [f32],
     k: usize,
     calls: usize,
-) -> Vec<f64> {
+}
+
+fn rust_times(case: &Case<'_>) -> Vec<f64> {
+    let Case {
+        bundle,
+        detector,
+        plugins,
+        z,
+        u,
+        k,
+        calls,
+    } = *case;
     let f = Filter::open(
         bundle,
         detector,
@@ -106,24 +118,16 @@ struct Languages {
 }
 
 impl Languages {
-    fn run(
-        &self,
-        exe: Command,
-        bundle: &Path,
-        detector: &Path,
-        plugins: &Path,
-        z: &[f32],
-        u: &[f32],
-        k: usize,
-        calls: usize,
-    ) -> Option<Vec<f64>> {
-        let mut cmd = exe;
-        cmd.arg(bundle).arg(detector).arg(plugins).args([
-            join(z),
-            join(u),
-            k.to_string(),
-            calls.to_string(),
-        ]);
+    fn run(&self, mut cmd: Command, case: &Case<'_>) -> Option<Vec<f64>> {
+        cmd.arg(case.bundle)
+            .arg(case.detector)
+            .arg(case.plugins)
+            .args([
+                join(case.z),
+                join(case.u),
+                case.k.to_string(),
+                case.calls.to_string(),
+            ]);
         times(cmd)
     }
 
@@ -230,21 +234,22 @@ fn main() {
     println!("bindings: the mlp fixture bundle (Dz = 8, Du = 2), one thread, release C library and plugins; {ROUNDS} rounds alternating Rust, C, Python");
     // Each language runs in rounds, in turn, so that all see the same drift
     // in machine speed; a round's process starts fresh.
-    let measure = |det: &Path, plugins: &Path, k: usize, calls: usize| {
+    let measure = |detector: &Path, plugins: &Path, k: usize, calls: usize| {
+        let case = Case {
+            bundle: &bundle_dir,
+            detector,
+            plugins,
+            z: &z,
+            u: &u,
+            k,
+            calls,
+        };
         let (mut rust, mut c, mut py) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..ROUNDS {
-            rust.extend(rust_times(&bundle_dir, det, plugins, &z, &u, k, calls));
-            c.extend(
-                langs
-                    .run(langs.c(), &bundle_dir, det, plugins, &z, &u, k, calls)
-                    .unwrap_or_default(),
-            );
+            rust.extend(rust_times(&case));
+            c.extend(langs.run(langs.c(), &case).unwrap_or_default());
             if let Some(p) = langs.python() {
-                py.extend(
-                    langs
-                        .run(p, &bundle_dir, det, plugins, &z, &u, k, calls)
-                        .unwrap_or_default(),
-                );
+                py.extend(langs.run(p, &case).unwrap_or_default());
             }
         }
         (rust, c, py)

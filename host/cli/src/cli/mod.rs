@@ -4,6 +4,7 @@ mod eval;
 mod filter;
 mod fit;
 mod inspect;
+mod perturb;
 mod plugins;
 mod progress;
 mod score;
@@ -85,6 +86,7 @@ pub enum Command {
     Inspect(inspect::InspectArgs),
     Encode(encode::EncodeArgs),
     Sensitivity(sensitivity::SensitivityArgs),
+    Perturb(perturb::PerturbArgs),
     Synth(synth::SynthArgs),
 }
 
@@ -100,6 +102,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(a) => inspect::run(a),
         Command::Encode(a) => encode::run(a),
         Command::Sensitivity(a) => sensitivity::run(a, &cli.plugins),
+        Command::Perturb(a) => perturb::run(a, &cli.plugins),
         Command::Synth(a) => synth::run(a),
     }
 }

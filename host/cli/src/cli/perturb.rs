@@ -1,0 +1,128 @@
+use std::path::PathBuf;
+
+use clap::Args;
+use oodtool::perturb::{evaluate_perturbations, PerturbReport};
+use oodtool::world_model::{Bundle, BundleOptions};
+use oodtool::Detector;
+
+use super::{progress::Bars, PluginArgs};
+
+/// How large a control deviation a detector can see: each logged transition
+/// scored with its control moved by |du|, against the demonstrated control.
+///
+/// Every transition of the observation file (as `oodtool encode` takes it)
+/// is encoded; its control u is moved by each --du away from the nearer
+/// bound, in every control dimension (u + du, or u - du where u + du would
+/// leave the bounds; a row where neither fits is reported as clamped and
+/// left out), run through the dynamics, and scored. Per |du| and per value
+/// of --group: the detection rate at each calibrated alpha (the demonstrated
+/// transitions' false-rejection rate beside it), the AUROC of perturbed
+/// against demonstrated, the mean score, and how far the predicted
+/// successor moved. A transition that cannot be scored counts as detected.
+#[derive(Debug, Args)]
+pub struct PerturbArgs {
+    /// The world-model bundle the detector was fitted through.
+    #[arg(long, value_name = "DIR")]
+    pub model: PathBuf,
+    /// A calibrated detector.
+    #[arg(long, value_name = "DIR")]
+    pub detector: PathBuf,
+    /// Observations (.npz), as `oodtool encode` takes them.
+    #[arg(long, value_name = "NPZ")]
+    pub obs: PathBuf,
+    /// Perturbation sizes, comma-separated (in control units).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub du: Vec<f32>,
+    /// A per-step integer key of the observation file to report by (for
+    /// example `near`), besides all rows.
+    #[arg(long, value_name = "KEY")]
+    pub group: Option<String>,
+    /// Write the report as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+fn print(report: &PerturbReport) {
+    let alphas: Vec<String> = report
+        .thresholds
+        .iter()
+        .map(|(a, _)| format!("det@{a}"))
+        .collect();
+    println!(
+        "{:<8} {:>6} {:>6} {:>7} {:>9} {:>9} {:>7} {}",
+        "group",
+        "|du|",
+        "n",
+        "clamped",
+        "mean",
+        "shift",
+        "AUROC",
+        alphas.join(" ")
+    );
+    for b in &report.baselines {
+        let rates: Vec<String> = b
+            .false_rejection
+            .iter()
+            .map(|(_, r)| format!("{r:>8.3}"))
+            .collect();
+        println!(
+            "{:<8} {:>6} {:>6} {:>7} {:>9.4} {:>9} {:>7} {}",
+            b.group,
+            "0",
+            b.n,
+            "",
+            b.mean_score,
+            "",
+            "",
+            rates.join(" ")
+        );
+    }
+    for r in &report.rows {
+        let rates: Vec<String> = r
+            .detection
+            .iter()
+            .map(|(_, d)| format!("{d:>8.3}"))
+            .collect();
+        println!(
+            "{:<8} {:>6} {:>6} {:>7} {:>9.4} {:>9.4} {:>7.3} {}",
+            r.group,
+            r.du,
+            r.n,
+            r.clamped,
+            r.mean_score,
+            r.median_shift,
+            r.auroc,
+            rates.join(" ")
+        );
+    }
+    let taus: Vec<String> = report
+        .thresholds
+        .iter()
+        .map(|(a, t)| format!("alpha {a}: tau {t}"))
+        .collect();
+    println!(
+        "thresholds: {} (|du| = 0 rows: the demonstrated controls' false-rejection rate)",
+        taus.join(", ")
+    );
+}
+
+pub fn run(args: PerturbArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
+    let mut bundle = Bundle::open(&args.model, BundleOptions::default())?;
+    let mut detector = Detector::open(&args.detector, &plugins.registry())?;
+    let report = evaluate_perturbations(
+        &mut bundle,
+        &mut detector,
+        &args.obs,
+        &args.du,
+        args.group.as_deref(),
+        &Bars::new(),
+    )?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(out) = &args.out {
+        oodtool::perturb::write_json(out, &report)?;
+    }
+    print(&report);
+    Ok(())
+}
