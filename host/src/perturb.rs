@@ -41,6 +41,82 @@ pub struct PerturbRow {
     pub auroc: f64,
     /// (alpha, fraction of perturbed transitions above tau).
     pub detection: Vec<(f64, f64)>,
+    /// The first-order detectability estimate on the same rows, per alpha.
+    pub predicted: Vec<Prediction>,
+}
+
+/// Per row, the smallest control deviation whose transition crosses tau, to
+/// first order: the gap between the score and tau over the rate at which
+/// the score grows along the perturbation (a finite difference through the
+/// dynamics); 0 where the score is already above tau, +inf where it does
+/// not grow.
+#[derive(Debug, Clone, Serialize)]
+pub struct Prediction {
+    pub alpha: f64,
+    /// Rows whose estimate is at most |du|: the predicted detection rate.
+    pub detection: f64,
+    /// Median of the estimates (+inf when most rows never cross).
+    pub median_deviation: f64,
+}
+
+/// The finite-difference step along the perturbation, as a fraction of the
+/// control range (averaged over dimensions).
+pub const FD_STEP: f32 = 0.01;
+
+fn mean_range(c: &Control) -> f32 {
+    let n = c.low.len().max(1) as f32;
+    c.low
+        .iter()
+        .zip(&c.high)
+        .map(|(lo, hi)| hi - lo)
+        .sum::<f32>()
+        / n
+}
+
+/// The first-order deviation for a row scoring `s0`, and `s_step` a step
+/// `step` along the perturbation.
+pub fn deviation_to_cross(s0: f32, s_step: f32, step: f32, tau: f32) -> f64 {
+    if s0 > tau || s0.is_nan() {
+        return 0.0;
+    }
+    let rate = (s_step as f64 - s0 as f64) / step as f64;
+    if rate > 0.0 && rate.is_finite() {
+        (tau as f64 - s0 as f64) / rate
+    } else {
+        f64::INFINITY
+    }
+}
+
+fn fraction_at_most(v: &[f64], bound: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.iter().filter(|&&x| x <= bound).count() as f64 / v.len() as f64
+}
+
+/// Runs (z, u) through the dynamics in batches and scores the transitions.
+fn score_moved(
+    bundle: &mut Bundle,
+    detector: &mut Detector,
+    z: &[f32],
+    u: &[f32],
+    report: &dyn Report,
+) -> Result<(Vec<f32>, crate::scoring::Scored)> {
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let n = u.len() / du.max(1);
+    let mut z_pred = Vec::with_capacity(z.len());
+    for start in (0..n).step_by(crate::world_model::encode::BATCH) {
+        let end = (start + crate::world_model::encode::BATCH).min(n);
+        z_pred.extend(bundle.predict(
+            end - start,
+            &z[start * dz..end * dz],
+            &u[start * du..end * du],
+        )?);
+    }
+    let t = oodtool_sdk::Transitions::new(n, dz, du, z, u, &z_pred)
+        .map_err(|e| Error::Internal(e.message))?;
+    let scored = score_all(&mut detector.instance, &t, &nonfinite_rows(&t), report);
+    Ok((z_pred, scored))
 }
 
 /// The demonstrated transitions of a group.
@@ -105,14 +181,14 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Evaluates `detector` on the observations in `obs`, encoded by `bundle`,
-/// at each perturbation size in `sizes`, per value of the per-step integer
-/// key `group` (and over all rows).
+/// at each perturbation size in `sizes`, per combination of values of the
+/// per-step integer keys in `group` (and over all rows).
 pub fn evaluate_perturbations(
     bundle: &mut Bundle,
     detector: &mut Detector,
     obs: &Path,
     sizes: &[f32],
-    group: Option<&str>,
+    group: &[String],
     report: &dyn Report,
 ) -> Result<PerturbReport> {
     if sizes.is_empty() || sizes.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
@@ -146,23 +222,30 @@ pub fn evaluate_perturbations(
     }
     let (enc, mut npz) = encode_observations(bundle, obs, report)?;
     let n = enc.rows.len();
-    let groups: Vec<String> = match group {
-        None => vec!["all".into(); n],
-        Some(key) => {
-            let all = npz.vector_i64(key)?;
-            if all.len() != enc.summary.steps {
-                return Err(Error::input(
-                    obs,
-                    format!(
-                        "`{key}` has {} entries for {} steps",
-                        all.len(),
-                        enc.summary.steps
-                    ),
-                ));
-            }
-            enc.rows.iter().map(|&i| all[i].to_string()).collect()
+    // A row's group: `key=value` for each grouping key, joined.
+    let mut groups: Vec<String> = vec![String::new(); n];
+    for key in group {
+        let all = npz.vector_i64(key)?;
+        if all.len() != enc.summary.steps {
+            return Err(Error::input(
+                obs,
+                format!(
+                    "`{key}` has {} entries for {} steps",
+                    all.len(),
+                    enc.summary.steps
+                ),
+            ));
         }
-    };
+        for (g, &i) in groups.iter_mut().zip(&enc.rows) {
+            if !g.is_empty() {
+                g.push(' ');
+            }
+            g.push_str(&format!("{key}={}", all[i]));
+        }
+    }
+    if group.is_empty() {
+        groups.fill("all".into());
+    }
     let (dz, du) = (bundle.dz(), bundle.du());
     let t = oodtool_sdk::Transitions::new(n, dz, du, &enc.z, &enc.u, &enc.z_pred)
         .map_err(|e| Error::Internal(e.message))?;
@@ -172,7 +255,7 @@ pub fn evaluate_perturbations(
     let mut keys: Vec<String> = groups.clone();
     keys.sort();
     keys.dedup();
-    if group.is_some() {
+    if !group.is_empty() {
         keys.insert(0, "all".into());
     }
     let members =
@@ -208,27 +291,32 @@ pub fn evaluate_perturbations(
             .iter()
             .flat_map(|&i| moved[i].clone().expect("kept"))
             .collect();
-        let mut z_pred = Vec::with_capacity(z.len());
-        for start in (0..kept.len()).step_by(crate::world_model::encode::BATCH) {
-            let end = (start + crate::world_model::encode::BATCH).min(kept.len());
-            z_pred.extend(bundle.predict(
-                end - start,
-                &z[start * dz..end * dz],
-                &u[start * du..end * du],
-            )?);
-        }
-        let pt = oodtool_sdk::Transitions::new(kept.len(), dz, du, &z, &u, &z_pred)
-            .map_err(|e| Error::Internal(e.message))?;
-        let scored = score_all(&mut detector.instance, &pt, &nonfinite_rows(&pt), report);
+        let (z_pred, scored) = score_moved(bundle, detector, &z, &u, report)?;
+        // The same direction, a small step: the score's rate of growth.
+        let step = FD_STEP * mean_range(&control);
+        let u_step: Vec<f32> = kept
+            .iter()
+            .enumerate()
+            .flat_map(|(j, &i)| {
+                let u0 = &enc.u[i * du..(i + 1) * du];
+                (0..du)
+                    .map(|c| u0[c] + step / size * (u[j * du + c] - u0[c]))
+                    .collect::<Vec<f32>>()
+            })
+            .collect();
+        let (_, stepped) = score_moved(bundle, detector, &z, &u_step, report)?;
         // Perturbed scores and shifts by original row.
-        let mut by_row: BTreeMap<usize, (f32, bool, f64)> = BTreeMap::new();
+        let mut by_row: BTreeMap<usize, (f32, bool, f64, f32)> = BTreeMap::new();
         for (j, &i) in kept.iter().enumerate() {
             let shift: f64 = (0..dz)
                 .map(|c| (z_pred[j * dz + c] - enc.z_pred[i * dz + c]) as f64)
                 .map(|d| d * d)
                 .sum::<f64>()
                 .sqrt();
-            by_row.insert(i, (scored.scores[j], scored.failed[j], shift));
+            by_row.insert(
+                i,
+                (scored.scores[j], scored.failed[j], shift, stepped.scores[j]),
+            );
         }
         for g in &keys {
             let idx = members(g);
@@ -255,6 +343,22 @@ pub fn evaluate_perturbations(
                 detection: thresholds
                     .iter()
                     .map(|th| (th.alpha.get(), rate_above(&perturbed, th.tau)))
+                    .collect(),
+                predicted: thresholds
+                    .iter()
+                    .map(|th| {
+                        let estimates: Vec<f64> = here
+                            .iter()
+                            .map(|&i| {
+                                deviation_to_cross(base.scores[i], by_row[&i].3, step, th.tau)
+                            })
+                            .collect();
+                        Prediction {
+                            alpha: th.alpha.get(),
+                            detection: fraction_at_most(&estimates, size as f64),
+                            median_deviation: median(estimates),
+                        }
+                    })
                     .collect(),
             });
         }

@@ -19,6 +19,14 @@ use super::{progress::Bars, PluginArgs};
 /// transitions' false-rejection rate beside it), the AUROC of perturbed
 /// against demonstrated, the mean score, and how far the predicted
 /// successor moved. A transition that cannot be scored counts as detected.
+///
+/// Beside each measured detection rate (det@alpha) stands the first-order
+/// prediction (pred@alpha): per row, the gap between its score and tau over
+/// the rate at which the score grows along the perturbation (a finite
+/// difference of 1% of the control range through the dynamics), and the
+/// fraction of rows whose estimate is at most |du|. When the two agree, the
+/// estimate can tell, before any closed-loop run, whether a filter on this
+/// model can see a deviation of a given size.
 #[derive(Debug, Args)]
 pub struct PerturbArgs {
     /// The world-model bundle the detector was fitted through.
@@ -33,10 +41,11 @@ pub struct PerturbArgs {
     /// Perturbation sizes, comma-separated (in control units).
     #[arg(long, value_delimiter = ',', required = true)]
     pub du: Vec<f32>,
-    /// A per-step integer key of the observation file to report by (for
-    /// example `near`), besides all rows.
-    #[arg(long, value_name = "KEY")]
-    pub group: Option<String>,
+    /// Per-step integer keys of the observation file to report by,
+    /// comma-separated (for example `near,expert`: one group per
+    /// combination of values), besides all rows.
+    #[arg(long, value_name = "KEY", value_delimiter = ',')]
+    pub group: Vec<String>,
     /// Write the report as JSON here.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -46,10 +55,10 @@ fn print(report: &PerturbReport) {
     let alphas: Vec<String> = report
         .thresholds
         .iter()
-        .map(|(a, _)| format!("det@{a}"))
+        .map(|(a, _)| format!("{:>8} {:>8}", format!("det@{a}"), format!("pred@{a}")))
         .collect();
     println!(
-        "{:<8} {:>6} {:>6} {:>7} {:>9} {:>9} {:>7} {}",
+        "{:<18} {:>6} {:>6} {:>7} {:>9} {:>9} {:>7} {}",
         "group",
         "|du|",
         "n",
@@ -63,10 +72,10 @@ fn print(report: &PerturbReport) {
         let rates: Vec<String> = b
             .false_rejection
             .iter()
-            .map(|(_, r)| format!("{r:>8.3}"))
+            .map(|(_, r)| format!("{r:>8.3} {:>8}", ""))
             .collect();
         println!(
-            "{:<8} {:>6} {:>6} {:>7} {:>9.4} {:>9} {:>7} {}",
+            "{:<18} {:>6} {:>6} {:>7} {:>9.4} {:>9} {:>7} {}",
             b.group,
             "0",
             b.n,
@@ -81,10 +90,11 @@ fn print(report: &PerturbReport) {
         let rates: Vec<String> = r
             .detection
             .iter()
-            .map(|(_, d)| format!("{d:>8.3}"))
+            .zip(&r.predicted)
+            .map(|((_, d), p)| format!("{d:>8.3} {:>8.3}", p.detection))
             .collect();
         println!(
-            "{:<8} {:>6} {:>6} {:>7} {:>9.4} {:>9.4} {:>7.3} {}",
+            "{:<18} {:>6} {:>6} {:>7} {:>9.4} {:>9.4} {:>7.3} {}",
             r.group,
             r.du,
             r.n,
@@ -114,7 +124,7 @@ pub fn run(args: PerturbArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &mut detector,
         &args.obs,
         &args.du,
-        args.group.as_deref(),
+        &args.group,
         &Bars::new(),
     )?;
     for w in &report.warnings {
