@@ -76,7 +76,8 @@ fn mean_range(c: &Control) -> f32 {
 /// The first-order deviation for a row scoring `s0`, and `s_step` a step
 /// `step` along the perturbation.
 pub fn deviation_to_cross(s0: f32, s_step: f32, step: f32, tau: f32) -> f64 {
-    if s0 > tau || s0.is_nan() {
+    // Unscorable transitions count as detected, as the measured rate does.
+    if s0 > tau || s0.is_nan() || s_step.is_infinite() || s_step.is_nan() {
         return 0.0;
     }
     let rate = (s_step as f64 - s0 as f64) / step as f64;
@@ -196,6 +197,12 @@ pub fn evaluate_perturbations(
             "--du takes positive perturbation sizes, got {sizes:?}"
         )));
     }
+    if bundle.manifest.control.discrete.is_some() {
+        return Err(Error::Usage(
+            "the bundle declares a discrete control set; a control moved by |du| would leave it"
+                .into(),
+        ));
+    }
     let meta = &detector.meta;
     let mut warnings = Vec::new();
     match &meta.model_sha256 {
@@ -292,15 +299,19 @@ pub fn evaluate_perturbations(
             .flat_map(|&i| moved[i].clone().expect("kept"))
             .collect();
         let (z_pred, scored) = score_moved(bundle, detector, &z, &u, report)?;
-        // The same direction, a small step: the score's rate of growth.
-        let step = FD_STEP * mean_range(&control);
+        // The same direction, a small step (never past the perturbation
+        // itself, so never out of the bounds): the score's rate of growth.
+        let step = (FD_STEP * mean_range(&control)).min(size);
         let u_step: Vec<f32> = kept
             .iter()
             .enumerate()
             .flat_map(|(j, &i)| {
                 let u0 = &enc.u[i * du..(i + 1) * du];
                 (0..du)
-                    .map(|c| u0[c] + step / size * (u[j * du + c] - u0[c]))
+                    .map(|c| {
+                        let sign = if u[j * du + c] >= u0[c] { 1.0 } else { -1.0 };
+                        u0[c] + sign * step
+                    })
                     .collect::<Vec<f32>>()
             })
             .collect();

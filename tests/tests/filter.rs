@@ -284,8 +284,10 @@ fn a_panicked_plugin_instance_fails_closed_from_then_on() {
     let mut norm = |_: &[f32], _: &[f32], zp: &[f32]| zp.iter().map(|v| v * v).sum::<f32>().sqrt();
 
     // The call that panics: none of its transitions is scored.
+    assert!(f.plugin_panicked().is_none());
     let d = check(&f, z, &test.u[..2], &controls, &mut unscored);
     assert!(d.all_ood && d.reference_rejected);
+    assert!(f.plugin_panicked().unwrap().contains("deliberate panic"));
 
     // Controls this plugin scores without panicking.
     let safe: Vec<f32> = controls

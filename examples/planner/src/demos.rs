@@ -71,32 +71,14 @@ pub fn encode(bundle: &mut Bundle, renderer: &Renderer, episodes: &[Episode]) ->
     Ok(out)
 }
 
-/// Generates `episodes` demonstrations, fits a kNN detector on the first
-/// 80 % of them and calibrates it at `alpha` on the remaining 20 %.
-pub fn fit_filter(
-    mut bundle: Bundle,
+/// Generates `episodes` demonstrations and encodes them with `bundle`: the
+/// first 80 % to fit on, the rest to calibrate on.
+pub fn demonstrations(
+    bundle: &mut Bundle,
     renderer: &Renderer,
-    plugin_dir: &Path,
     episodes: usize,
     seed: u64,
-    alpha: Alpha,
-    options: &FilterOptions,
-) -> Result<Filter> {
-    // Only the given folder: a planner should know exactly which plugin
-    // binary it runs. Looked up first, so a missing plugin fails at once.
-    let registry = Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![plugin_dir.to_owned()],
-        env_path: Some(String::new()),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
-    });
-    let knn = registry.get("knn").with_context(|| {
-        format!(
-            "looking for the kNN plugin in {} (build it with `cargo build --workspace`, or pass --plugin-dir)",
-            plugin_dir.display()
-        )
-    })?;
+) -> Result<(Latents, Latents)> {
     let config = GenerateConfig {
         seed,
         episodes,
@@ -108,15 +90,39 @@ pub fn fit_filter(
     // episode: no calibration step has a near-duplicate neighbour in the
     // training set, which would make tau too small.
     let cut = demos.len() * 4 / 5;
-    let train = encode(&mut bundle, renderer, &demos[..cut])?;
-    let calibration = encode(&mut bundle, renderer, &demos[cut..])?;
-    println!(
-        "demonstrations: {} episodes -> {} training, {} calibration transitions",
-        demos.len(),
-        train.n,
-        calibration.n
-    );
+    let train = encode(bundle, renderer, &demos[..cut])?;
+    let calibration = encode(bundle, renderer, &demos[cut..])?;
+    Ok((train, calibration))
+}
 
+/// Fits `surrogate` (its defaults) on `train` and calibrates it at `alpha`
+/// on `calibration`, loading the plugin from `plugin_dir` only.
+#[allow(clippy::too_many_arguments)]
+pub fn fit_on(
+    bundle: Bundle,
+    plugin_dir: &Path,
+    surrogate: &str,
+    train: &Latents,
+    calibration: &Latents,
+    seed: u64,
+    alpha: Alpha,
+    options: &FilterOptions,
+) -> Result<Filter> {
+    // Only the given folder: a planner should know exactly which plugin
+    // binary it runs.
+    let registry = Registry::discover(&DiscoveryOptions {
+        plugin_dirs: vec![plugin_dir.to_owned()],
+        env_path: Some(String::new()),
+        skip_user_dir: true,
+        skip_exe_dir: true,
+        allow_world_writable: false,
+    });
+    let lib = registry.get(surrogate).with_context(|| {
+        format!(
+            "looking for the {surrogate} plugin in {} (build it with `cargo build --workspace`, or pass --plugin-dir)",
+            plugin_dir.display()
+        )
+    })?;
     let (dz, du) = (bundle.dz(), bundle.du());
     let spec = FitSpec {
         config: "{}",
@@ -125,5 +131,33 @@ pub fn fit_filter(
         calibration: calibration.view(dz, du)?,
         alphas: &[alpha],
     };
-    Ok(Filter::fit(bundle, knn, spec, options)?)
+    Ok(Filter::fit(bundle, lib, spec, options)?)
+}
+
+/// Generates `episodes` demonstrations, fits a kNN detector on the first
+/// 80 % of them and calibrates it at `alpha` on the remaining 20 %.
+pub fn fit_filter(
+    mut bundle: Bundle,
+    renderer: &Renderer,
+    plugin_dir: &Path,
+    episodes: usize,
+    seed: u64,
+    alpha: Alpha,
+    options: &FilterOptions,
+) -> Result<Filter> {
+    let (train, calibration) = demonstrations(&mut bundle, renderer, episodes, seed)?;
+    println!(
+        "demonstrations: {episodes} episodes -> {} training, {} calibration transitions",
+        train.n, calibration.n
+    );
+    fit_on(
+        bundle,
+        plugin_dir,
+        "knn",
+        &train,
+        &calibration,
+        seed,
+        alpha,
+        options,
+    )
 }

@@ -8,6 +8,7 @@
 
 mod closed_loop;
 mod demos;
+mod table;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -71,6 +72,19 @@ struct Args {
     /// with the unfiltered policy (rejections are still printed).
     #[arg(long)]
     unfiltered: bool,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// The paper's closed-loop experiment (Table 1): the random policy
+    /// unfiltered, filtered by each surrogate on each model, and by an
+    /// oracle that knows the true state, over the same trial seeds; prints
+    /// rho_succ (with a paired-bootstrap interval against the unfiltered
+    /// policy), rho_filt, rho_viol and the step latency beside the paper's
+    /// numbers, and every regularized model against its vanilla twin.
+    Table(table::TableArgs),
 }
 
 fn default_plugin_dir() -> Result<PathBuf> {
@@ -101,6 +115,9 @@ fn run(args: Args) -> Result<()> {
     };
     let options = FilterOptions::with_plugin_dirs([&plugin_dir]);
     let renderer = Renderer::new(RenderConfig::default())?;
+    if let Some(Command::Table(t)) = &args.command {
+        return table::table(t, &renderer, &plugin_dir);
+    }
 
     let filter = match &args.detector {
         Some(detector) => Filter::open(&args.model, detector, &options)

@@ -117,7 +117,8 @@ typedef struct OodDecision {
   bool all_ood;
   size_t n_candidates;
   // Warnings the Rust API returned (controls outside the bounds,
-  // unscorable transitions, plugin version notes).
+  // unscorable transitions); `ood_filter_plugin_panicked` tells whether
+  // the plugin instance has panicked.
   size_t n_warnings;
 } OodDecision;
 
@@ -162,6 +163,12 @@ void ood_filter_free(struct OodFilter *filter);
 // Copies the handle's last failure message into `buf` (`len` bytes,
 // truncated, NUL-terminated); returns the message's full length.
 size_t ood_filter_last_error(const struct OodFilter *filter, char *buf, size_t len);
+
+// Whether the filter's plugin instance has panicked: from then on every
+// transition scores +inf (OOD), and the filter must be freed and opened
+// again. The first panic's message goes to `buf` (`len` bytes; NULL to
+// skip).
+bool ood_filter_plugin_panicked(const struct OodFilter *filter, char *buf, size_t len);
 
 // The latent and control dimensions.
 enum OodStatus ood_filter_dims(const struct OodFilter *filter, size_t *dz, size_t *du);

@@ -171,6 +171,28 @@ fn alpha(a: f64) -> Result<Alpha, Fail> {
     Alpha::new(a).map_err(Fail::from)
 }
 
+/// Whether the filter's plugin instance has panicked: from then on every
+/// transition scores +inf (OOD), and the filter must be freed and opened
+/// again. The first panic's message goes to `buf` (`len` bytes; NULL to
+/// skip).
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_plugin_panicked(
+    filter: *const OodFilter,
+    buf: *mut c_char,
+    len: usize,
+) -> bool {
+    let Some(h) = (unsafe { filter.as_ref() }) else {
+        return false;
+    };
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| h.filter.plugin_panicked())) {
+        Ok(Some(m)) => {
+            unsafe { write_message(&m, buf, len) };
+            true
+        }
+        _ => false,
+    }
+}
+
 /// The latent and control dimensions.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_dims(
@@ -363,7 +385,8 @@ pub struct OodDecision {
     pub all_ood: bool,
     pub n_candidates: usize,
     /// Warnings the Rust API returned (controls outside the bounds,
-    /// unscorable transitions, plugin version notes).
+    /// unscorable transitions); `ood_filter_plugin_panicked` tells whether
+    /// the plugin instance has panicked.
     pub n_warnings: usize,
 }
 
@@ -414,6 +437,8 @@ pub unsafe extern "C" fn ood_filter(
             let u_ref = slice(u_ref, u_len, "u_ref")?;
             let cands = candidates(candidates_spec, du)?;
             let d = h.filter.filter(z, u_ref, &cands, alpha(alpha_level)?)?;
+            // The decision first: it says how many candidate scores there are.
+            put(decision, OodDecision::from(&d), "decision")?;
             copy_out(&d.control, control_out, control_len, "control_out", false)?;
             copy_out(
                 &d.candidate_scores,
@@ -421,8 +446,7 @@ pub unsafe extern "C" fn ood_filter(
                 scores_cap,
                 "candidate_scores",
                 true,
-            )?;
-            put(decision, OodDecision::from(&d), "decision")
+            )
         })
     }
 }
@@ -448,7 +472,11 @@ pub unsafe extern "C" fn ood_filter_batch(
             let (dz, du) = (info.dz, info.du);
             let overflow = || Fail::new(OodStatus::Usage, "n_states is too large");
             let z = slice(z, n_states.checked_mul(dz).ok_or_else(overflow)?, "z")?;
-            let u_ref = slice(u_ref, n_states * du, "u_ref")?;
+            let u_ref = slice(
+                u_ref,
+                n_states.checked_mul(du).ok_or_else(overflow)?,
+                "u_ref",
+            )?;
             let cands = candidates(candidates_spec, du)?;
             let out = h
                 .filter

@@ -101,12 +101,28 @@ pub(crate) fn guard(record: impl FnOnce(&str), f: impl FnOnce() -> Outcome) -> O
 }
 
 /// A slice from a pointer and a length; NULL is allowed only for length 0.
+/// A misaligned pointer, or a length no buffer could have, is refused.
 pub(crate) unsafe fn slice<'a, T>(ptr: *const T, len: usize, what: &str) -> Result<&'a [T], Fail> {
     if len == 0 {
         return Ok(&[]);
     }
     if ptr.is_null() {
         return Err(Fail::null(what));
+    }
+    if !ptr.is_aligned() {
+        return Err(Fail::new(
+            OodStatus::Usage,
+            format!("`{what}` is not aligned for its element type"),
+        ));
+    }
+    if len
+        .checked_mul(std::mem::size_of::<T>())
+        .is_none_or(|b| b > isize::MAX as usize)
+    {
+        return Err(Fail::new(
+            OodStatus::Usage,
+            format!("`{what}`: {len} values is too many"),
+        ));
     }
     // SAFETY: the caller promises `len` readable values at `ptr`.
     Ok(unsafe { std::slice::from_raw_parts(ptr, len) })
@@ -124,6 +140,9 @@ pub(crate) unsafe fn copy_out<T: Copy>(
     if ptr.is_null() {
         return if optional || values.is_empty() {
             Ok(())
+        } else if cap == 0 {
+            // A sizing call: the count outputs are set already.
+            Err(Fail::buffer(what, values.len(), 0))
         } else {
             Err(Fail::null(what))
         };

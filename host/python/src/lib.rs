@@ -52,8 +52,8 @@ fn usage(message: impl Into<String>) -> PyErr {
 }
 
 /// `value` as a C-contiguous float32 array of `ndim` dimensions (a 1-D
-/// input is one row where two are wanted), flattened; refuses anything
-/// that is not numbers.
+/// input is one row where two are wanted; `ndim` 0 takes any shape),
+/// flattened; refuses anything that is not numbers.
 fn floats(
     py: Python<'_>,
     value: &Bound<'_, PyAny>,
@@ -73,6 +73,8 @@ fn floats(
     let array = array.downcast_into::<numpy::PyArrayDyn<f32>>()?;
     let shape = array.shape().to_vec();
     let rows = match (shape.len(), ndim) {
+        // Any shape, flattened (an observation).
+        (_, 0) => 1,
         (1, 1) => 1,
         (1, 2) => 1,
         (2, 2) => shape[0],
@@ -594,7 +596,7 @@ impl Observer {
         let mut owned = Vec::new();
         for (a, (name, dtype)) in arrays.iter().zip(&self.dtypes) {
             owned.push(match dtype {
-                Dtype::Float32 => Owned::F32(floats(py, a, name, 1)?.0),
+                Dtype::Float32 => Owned::F32(floats(py, a, name, 0)?.0),
                 Dtype::Uint8 => {
                     let arr = a.downcast::<numpy::PyArrayDyn<u8>>().map_err(|_| {
                         usage(format!(

@@ -197,6 +197,14 @@ impl Filter {
             &mut surrogate,
             options.warm_up_rows,
         ));
+        // A plugin that panics on the warm-up's plain inputs would fail
+        // closed on every call: refuse it now rather than at the first step.
+        if let Some(p) = surrogate.panicked() {
+            return Err(Error::Internal(format!(
+                "plugin `{}` panicked during the warm-up ({p}); it is not used",
+                lib.info().name
+            )));
+        }
         let info = FilterInfo {
             plugin: lib.info().name.clone(),
             plugin_version: lib.info().version.clone(),
@@ -236,6 +244,13 @@ impl Filter {
     /// scores are the caller's to handle, as the verbs do.
     pub fn with_surrogate<T>(&self, f: impl FnOnce(&mut SurrogateInstance) -> T) -> T {
         f(&mut lock(&self.surrogate))
+    }
+
+    /// The first panic of the filter's plugin instance, once it has
+    /// panicked: from then on every transition scores +inf (OOD), and the
+    /// filter must be opened again to score anything.
+    pub fn plugin_panicked(&self) -> Option<String> {
+        lock(&self.surrogate).panicked().map(str::to_owned)
     }
 
     /// Notes from opening: a plugin version that differs from the one that

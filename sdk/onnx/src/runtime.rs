@@ -33,6 +33,12 @@ static CHOSEN: OnceLock<PathBuf> = OnceLock::new();
 /// Names the library to load, ahead of the search order. Refused once the
 /// runtime has started from another library, or another was named.
 pub fn use_library(path: &Path) -> Result<(), Error> {
+    if CHOSEN.get().is_none() && !path.is_file() {
+        return Err(Error::Runtime(format!(
+            "{}: no such ONNX Runtime library",
+            path.display()
+        )));
+    }
     let chosen = CHOSEN.get_or_init(|| path.to_owned());
     if chosen != path {
         return Err(Error::Runtime(format!(
