@@ -406,7 +406,7 @@ mod tests {
             discrete: None,
         };
         assert_eq!(perturbed(&c, &[0.0, 0.8], 0.5), Some(vec![0.5, 0.3]));
-        assert_eq!(perturbed(&c, &[0.9, 0.0], 0.5), Some(vec![0.4, 0.5]));
+        assert_eq!(perturbed(&c, &[0.75, 0.0], 0.5), Some(vec![0.25, 0.5]));
         // 0.0 + 1.5 and 0.0 - 1.5 both leave [-1, 1].
         assert_eq!(perturbed(&c, &[-0.9, 0.0], 1.5), None);
     }
