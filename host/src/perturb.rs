@@ -384,6 +384,11 @@ pub fn evaluate_perturbations(
     })
 }
 
+/// Writes a file atomically (the figure the CLI draws).
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    crate::fileio::write_atomic(path, |w| w.write_all(bytes))
+}
+
 /// Writes the report as pretty JSON, atomically.
 pub fn write_json(path: &Path, report: &PerturbReport) -> Result<()> {
     let json = serde_json::to_vec_pretty(report).map_err(|e| Error::Internal(e.to_string()))?;

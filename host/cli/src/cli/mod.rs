@@ -1,6 +1,7 @@
 mod calibrate;
 mod encode;
 mod eval;
+mod figure;
 mod filter;
 mod fit;
 mod inspect;

@@ -49,6 +49,10 @@ pub struct PerturbArgs {
     /// Write the report as JSON here.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Draw the paper's Figure 4 here (PNG): the mean score against |du|
+    /// per group, with each calibrated threshold.
+    #[arg(long, value_name = "PNG")]
+    pub figure: Option<PathBuf>,
 }
 
 fn print(report: &PerturbReport) {
@@ -132,6 +136,9 @@ pub fn run(args: PerturbArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     }
     if let Some(out) = &args.out {
         oodtool::perturb::write_json(out, &report)?;
+    }
+    if let Some(fig) = &args.figure {
+        super::figure::write(fig, &report)?;
     }
     print(&report);
     Ok(())
