@@ -57,6 +57,23 @@ pub struct Prediction {
     pub detection: f64,
     /// Median of the estimates (+inf when most rows never cross).
     pub median_deviation: f64,
+    /// How far the predicted successor must move for a kNN score (a mean
+    /// of distances, so it grows by at most the move) to cross tau on the
+    /// requested fraction of these rows: that quantile of the gaps tau -
+    /// score. The model moves it `median_shift`.
+    pub required_shift: f64,
+    /// (required_shift / |du|)^2: the ||J_u F||^2 a regularizer's margin g
+    /// must reach for that, to first order. tau itself moves when the model
+    /// is retrained, so it is a target to aim for, not a guarantee.
+    pub required_gain: f64,
+}
+
+fn quantile_of(mut v: Vec<f64>, q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// The finite-difference step along the perturbation, as a fraction of the
@@ -183,15 +200,23 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Evaluates `detector` on the observations in `obs`, encoded by `bundle`,
 /// at each perturbation size in `sizes`, per combination of values of the
-/// per-step integer keys in `group` (and over all rows).
+/// per-step integer keys in `group` (and over all rows). `fraction` is the
+/// share of rows the margin recommendation (`Prediction::required_gain`)
+/// aims to make detectable.
 pub fn evaluate_perturbations(
     bundle: &mut Bundle,
     detector: &mut Detector,
     obs: &Path,
     sizes: &[f32],
     group: &[String],
+    fraction: f64,
     report: &dyn Report,
 ) -> Result<PerturbReport> {
+    if !(fraction > 0.0 && fraction <= 1.0) {
+        return Err(Error::Usage(format!(
+            "the target fraction must lie in (0, 1], got {fraction}"
+        )));
+    }
     if sizes.is_empty() || sizes.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
         return Err(Error::Usage(format!(
             "--du takes positive perturbation sizes, got {sizes:?}"
@@ -364,10 +389,17 @@ pub fn evaluate_perturbations(
                                 deviation_to_cross(base.scores[i], by_row[&i].3, step, th.tau)
                             })
                             .collect();
+                        let gaps: Vec<f64> = here
+                            .iter()
+                            .map(|&i| (th.tau as f64 - base.scores[i] as f64).max(0.0))
+                            .collect();
+                        let required_shift = quantile_of(gaps, fraction);
                         Prediction {
                             alpha: th.alpha.get(),
                             detection: fraction_at_most(&estimates, size as f64),
                             median_deviation: median(estimates),
+                            required_shift,
+                            required_gain: (required_shift / size as f64).powi(2),
                         }
                     })
                     .collect(),

@@ -33,7 +33,10 @@ fn detection_rates_and_clamped_rows_match_a_brute_force_count() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let png = std::fs::read(d.join("fig4.png")).unwrap();
-    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 10_000, "a drawn PNG");
+    assert!(
+        png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 10_000,
+        "a drawn PNG"
+    );
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("r.json")).unwrap()).unwrap();
     let rows = report["rows"].as_array().unwrap();

@@ -46,6 +46,11 @@ pub struct PerturbArgs {
     /// combination of values), besides all rows.
     #[arg(long, value_name = "KEY", value_delimiter = ',')]
     pub group: Vec<String>,
+    /// The share of rows the kNN margin recommendation aims to make
+    /// detectable at the largest --du (printed last, and in the JSON per
+    /// size: required_shift, required_gain).
+    #[arg(long, default_value_t = 0.5)]
+    pub fraction: f64,
     /// Write the report as JSON here.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -55,7 +60,7 @@ pub struct PerturbArgs {
     pub figure: Option<PathBuf>,
 }
 
-fn print(report: &PerturbReport) {
+fn print(report: &PerturbReport, fraction: f64) {
     let alphas: Vec<String> = report
         .thresholds
         .iter()
@@ -118,6 +123,23 @@ fn print(report: &PerturbReport) {
         "thresholds: {} (|du| = 0 rows: the demonstrated controls' false-rejection rate)",
         taus.join(", ")
     );
+    // The margin a regularizer would need, from the first alpha and the
+    // largest size, for every group.
+    if let Some(size) = report.rows.iter().map(|r| r.du).reduce(f32::max) {
+        for r in report.rows.iter().filter(|r| r.du == size) {
+            if let Some(p) = r.predicted.first() {
+                println!(
+                    "{}: for a kNN score to cross tau (alpha {}) at |du| = {size} on {:.0}% of the rows, the predicted successor must move {:.4} (it moves {:.4}): ||J_u F||^2 >= {:.4}",
+                    r.group,
+                    p.alpha,
+                    fraction * 100.0,
+                    p.required_shift,
+                    r.median_shift,
+                    p.required_gain
+                );
+            }
+        }
+    }
 }
 
 pub fn run(args: PerturbArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
@@ -129,6 +151,7 @@ pub fn run(args: PerturbArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &args.obs,
         &args.du,
         &args.group,
+        args.fraction,
         &Bars::new(),
     )?;
     for w in &report.warnings {
@@ -140,6 +163,6 @@ pub fn run(args: PerturbArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     if let Some(fig) = &args.figure {
         super::figure::write(fig, &report)?;
     }
-    print(&report);
+    print(&report, args.fraction);
     Ok(())
 }
