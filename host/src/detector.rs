@@ -70,7 +70,7 @@ pub struct Meta {
     pub seed: u64,
     pub train: DataRecord,
     /// sha256 of the world-model bundle the data was encoded with; `null`
-    /// for a detector fitted on latent files (unbound).
+    /// for a detector fitted on latent files that record none (unbound).
     pub model_sha256: Option<String>,
     pub state_sha256: String,
     pub state_bytes: usize,

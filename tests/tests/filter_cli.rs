@@ -209,7 +209,7 @@ fn bad_replays_are_refused_clearly_and_write_nothing() {
         "discrete",
     );
 
-    // A detector fitted on latent files records no bundle hash.
+    // A detector fitted on latent files that record no bundle records none.
     ok(
         d,
         &[

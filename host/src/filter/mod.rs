@@ -121,7 +121,7 @@ impl Filter {
             }
             None if !options.allow_unbound_detector => {
                 return Err(Error::Usage(format!(
-                    "{} records no world-model hash (it was fitted on latent files), so nothing shows it belongs to {}; \
+                    "{} records no world-model hash (it was fitted on latent files that record none), so nothing shows it belongs to {}; \
                      fit it with `oodtool fit --model {}`, or set allow_unbound_detector",
                     detector_dir.display(),
                     bundle_dir.display(),

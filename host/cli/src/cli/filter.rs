@@ -55,8 +55,9 @@ pub struct FilterArgs {
     /// Threads for ONNX Runtime and for the surrogate.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
     pub threads: u16,
-    /// Accept a detector fitted on latent files, which records no
-    /// world-model hash to check against --model.
+    /// Accept a detector that records no world-model hash to check against
+    /// --model (fitted on latent files made elsewhere than `oodtool
+    /// encode`). Risk: nothing shows its latents come from this bundle.
     #[arg(long)]
     pub allow_unbound_detector: bool,
     /// Accept a calibrated alpha whose threshold is +inf. Risk: the filter

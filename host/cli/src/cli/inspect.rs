@@ -56,7 +56,7 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
     match &meta.model_sha256 {
         Some(h) => println!("model      bound to world-model bundle sha256 {h}"),
         None => println!(
-            "model      unbound (fitted on latent files, not through a world-model bundle)"
+            "model      unbound (fitted on latent files that record no world-model bundle)"
         ),
     }
     println!(
