@@ -114,6 +114,21 @@ impl Meta {
         Ok(())
     }
 
+    /// Refuses the detector for a world model other than the one it was
+    /// fitted through; `named` says where the other's hash comes from (a
+    /// bundle folder, `--model`). An unbound detector passes: each caller
+    /// decides what that is worth.
+    pub fn check_bundle(&self, dir: &Path, bundle_sha256: &str, named: &str) -> Result<()> {
+        match &self.model_sha256 {
+            Some(fitted) if fitted != bundle_sha256 => Err(Error::Usage(format!(
+                "{} was fitted on transitions of the world model with sha256 {fitted}, but {named} has sha256 {bundle_sha256}: \
+                 its scores would mean nothing here; refit the detector with this model",
+                dir.display()
+            ))),
+            _ => Ok(()),
+        }
+    }
+
     /// Thresholds for each alpha of the last calibrate call.
     pub fn thresholds(&self) -> Result<Vec<Threshold>> {
         let (Some(rec), Some(cal)) = (&self.calibration, self.calibration()?) else {

@@ -122,15 +122,7 @@ fn score_moved(
 ) -> Result<(Vec<f32>, crate::scoring::Scored)> {
     let (dz, du) = (bundle.dz(), bundle.du());
     let n = u.len() / du.max(1);
-    let mut z_pred = Vec::with_capacity(z.len());
-    for start in (0..n).step_by(crate::world_model::encode::BATCH) {
-        let end = (start + crate::world_model::encode::BATCH).min(n);
-        z_pred.extend(bundle.predict(
-            end - start,
-            &z[start * dz..end * dz],
-            &u[start * du..end * du],
-        )?);
-    }
+    let z_pred = crate::world_model::encode::predict_all(bundle, z, u, &crate::progress::NoReport)?;
     let t = oodtool_sdk::Transitions::new(n, dz, du, z, u, &z_pred)
         .map_err(|e| Error::Internal(e.message))?;
     let scored = score_all(&mut detector.instance, &t, &nonfinite_rows(&t), report);
@@ -190,14 +182,6 @@ fn mean(v: &[f32]) -> f64 {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Evaluates `detector` on the observations in `obs`, encoded by `bundle`,
 /// at each perturbation size in `sizes`, per combination of values of the
 /// per-step integer keys in `group` (and over all rows). `fraction` is the
@@ -230,19 +214,16 @@ pub fn evaluate_perturbations(
     }
     let meta = &detector.meta;
     let mut warnings = Vec::new();
-    match &meta.model_sha256 {
-        Some(h) if *h != bundle.sha256 => {
-            return Err(Error::Usage(format!(
-                "{} was fitted on transitions of the world model with sha256 {h}, but the bundle has sha256 {}",
-                detector.dir.display(),
-                bundle.sha256
-            )))
-        }
-        None => warnings.push(format!(
+    meta.check_bundle(
+        &detector.dir,
+        &bundle.sha256,
+        &bundle.dir.display().to_string(),
+    )?;
+    if meta.model_sha256.is_none() {
+        warnings.push(format!(
             "{} records no world model: nothing shows its latents come from this bundle",
             detector.dir.display()
-        )),
-        _ => {}
+        ));
     }
     meta.check_calibration(&detector.dir)?;
     let thresholds = meta.thresholds()?;
@@ -370,7 +351,7 @@ pub fn evaluate_perturbations(
                 clamped: idx.len() - here.len(),
                 unscored: here.iter().filter(|i| by_row[i].1).count(),
                 mean_score: mean(&perturbed),
-                median_shift: median(here.iter().map(|i| by_row[i].2).collect()),
+                median_shift: quantile_of(here.iter().map(|i| by_row[i].2).collect(), 0.5),
                 auroc: if here.is_empty() {
                     f64::NAN
                 } else {
@@ -397,7 +378,7 @@ pub fn evaluate_perturbations(
                         Prediction {
                             alpha: th.alpha.get(),
                             detection: fraction_at_most(&estimates, size as f64),
-                            median_deviation: median(estimates),
+                            median_deviation: quantile_of(estimates, 0.5),
                             required_shift,
                             required_gain: (required_shift / size as f64).powi(2),
                         }

@@ -59,16 +59,10 @@ impl Loader {
 
     /// Refuses to use a detector fitted through another world model.
     pub fn check_detector(&self, meta: &Meta, dir: &Path) -> Result<()> {
-        if let (Some(fitted), Some(given)) = (&meta.model_sha256, self.model_sha256()) {
-            if fitted != given {
-                return Err(Error::Usage(format!(
-                    "{} was fitted on transitions of the world model with sha256 {fitted}, \
-                     but --model has sha256 {given}: its scores would mean nothing here; refit the detector with this model",
-                    dir.display()
-                )));
-            }
+        match self.model_sha256() {
+            Some(given) => meta.check_bundle(dir, given, "--model"),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 

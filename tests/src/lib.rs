@@ -94,13 +94,8 @@ pub fn stderr(o: &Output) -> String {
 
 /// The plugins in `dirs` only: no environment, user or executable folders.
 pub fn registry_in<P: AsRef<Path>>(dirs: &[P]) -> oodtool::Registry {
-    oodtool::Registry::discover(&oodtool::DiscoveryOptions {
-        plugin_dirs: dirs.iter().map(|d| d.as_ref().to_path_buf()).collect(),
-        env_path: Some(String::new()),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
-    })
+    oodtool::filter::PluginSearch::Dirs(dirs.iter().map(|d| d.as_ref().to_path_buf()).collect())
+        .registry(false)
 }
 
 /// Latent transitions held in memory, row-major.

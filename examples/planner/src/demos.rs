@@ -5,10 +5,10 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use oodtool::filter::FitSpec;
+use oodtool::filter::{FitSpec, PluginSearch};
 use oodtool::world_model::bundle::ObsData;
 use oodtool::world_model::Bundle;
-use oodtool::{Alpha, DiscoveryOptions, Filter, FilterOptions, Registry};
+use oodtool::{Alpha, Filter, FilterOptions};
 use oodtool_dubins::dataset::{generate_episodes, Episode};
 use oodtool_dubins::render::Renderer;
 use oodtool_dubins::GenerateConfig;
@@ -110,13 +110,7 @@ pub fn fit_on(
 ) -> Result<Filter> {
     // Only the given folder: a planner should know exactly which plugin
     // binary it runs.
-    let registry = Registry::discover(&DiscoveryOptions {
-        plugin_dirs: vec![plugin_dir.to_owned()],
-        env_path: Some(String::new()),
-        skip_user_dir: true,
-        skip_exe_dir: true,
-        allow_world_writable: false,
-    });
+    let registry = PluginSearch::Dirs(vec![plugin_dir.to_owned()]).registry(false);
     let lib = registry.get(surrogate).with_context(|| {
         format!(
             "looking for the {surrogate} plugin in {} (build it with `cargo build --workspace`, or pass --plugin-dir)",

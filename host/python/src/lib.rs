@@ -17,7 +17,7 @@ use oodtool::filter::{self as f, Candidates, Choice, FilterOptions, PluginSearch
 use oodtool::world_model::bundle::ObsData;
 use oodtool::world_model::manifest::Dtype;
 use oodtool::world_model::{Bundle, BundleOptions};
-use oodtool::{Alpha, DiscoveryOptions, Registry};
+use oodtool::{Alpha, DiscoveryOptions};
 use oodtool_sdk::Transitions;
 
 create_exception!(
@@ -368,16 +368,7 @@ impl Filter {
         let (train_view, cal_view) = (view(&train, "train")?, view(&cal, "calibration")?);
         let inner = py
             .allow_threads(|| {
-                let registry = match &o.plugins {
-                    PluginSearch::Dirs(dirs) => Registry::discover(&DiscoveryOptions {
-                        plugin_dirs: dirs.clone(),
-                        env_path: Some(String::new()),
-                        skip_user_dir: true,
-                        skip_exe_dir: true,
-                        allow_world_writable: false,
-                    }),
-                    PluginSearch::SearchOrder(d) => Registry::discover(d),
-                };
+                let registry = o.plugins.registry(o.allow_world_writable);
                 let lib = registry.get(plugin)?;
                 let b = Bundle::open(
                     &bundle,

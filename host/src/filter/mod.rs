@@ -109,26 +109,19 @@ impl Filter {
                 intra_threads: options.threads.onnx,
             },
         )?;
-        match &meta.model_sha256 {
-            Some(fitted) if *fitted != bundle.sha256 => {
-                return Err(Error::Usage(format!(
-                    "{} was fitted on transitions of the world model with sha256 {fitted}, but {} has sha256 {}: \
-                     its scores would mean nothing here; refit the detector with this bundle",
-                    detector_dir.display(),
-                    bundle_dir.display(),
-                    bundle.sha256
-                )))
-            }
-            None if !options.allow_unbound_detector => {
-                return Err(Error::Usage(format!(
-                    "{} records no world-model hash (it was fitted on latent files that record none), so nothing shows it belongs to {}; \
-                     fit it with `oodtool fit --model {}`, or set allow_unbound_detector",
-                    detector_dir.display(),
-                    bundle_dir.display(),
-                    bundle_dir.display()
-                )))
-            }
-            _ => {}
+        meta.check_bundle(
+            detector_dir,
+            &bundle.sha256,
+            &bundle_dir.display().to_string(),
+        )?;
+        if meta.model_sha256.is_none() && !options.allow_unbound_detector {
+            return Err(Error::Usage(format!(
+                "{} records no world-model hash (it was fitted on latent files that record none), so nothing shows it belongs to {}; \
+                 fit it with `oodtool fit --model {}`, or set allow_unbound_detector",
+                detector_dir.display(),
+                bundle_dir.display(),
+                bundle_dir.display()
+            )));
         }
         let registry = options.plugins.registry(options.allow_world_writable);
         let lib = registry.get(&meta.plugin.name)?;

@@ -17,7 +17,9 @@ pub enum PluginSearch {
 }
 
 impl PluginSearch {
-    pub(crate) fn registry(&self, allow_world_writable: bool) -> Registry {
+    /// The plugins this search finds (for building a filter in memory with
+    /// [`crate::Filter::fit`] from the same folders).
+    pub fn registry(&self, allow_world_writable: bool) -> Registry {
         match self {
             PluginSearch::Dirs(dirs) => Registry::discover(&DiscoveryOptions {
                 plugin_dirs: dirs.clone(),

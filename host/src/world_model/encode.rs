@@ -276,17 +276,8 @@ pub fn encode_observations(
     let z = pick(&z_all, dz, 0);
     let z_next = pick(&z_all, dz, 1);
     let u = pick(&u_all, du, 0);
-    let mut z_pred = Vec::with_capacity(z.len());
     report.stage("predicting", rows.len() as u64);
-    for start in (0..rows.len()).step_by(BATCH) {
-        let end = (start + BATCH).min(rows.len());
-        z_pred.extend(bundle.predict(
-            end - start,
-            &z[start * dz..end * dz],
-            &u[start * du..end * du],
-        )?);
-        report.position(end as u64, rows.len() as u64, "");
-    }
+    let z_pred = predict_all(bundle, &z, &u, report)?;
     report.finish();
 
     let c = &bundle.manifest.control;
@@ -337,6 +328,29 @@ pub fn encode_observations(
         },
         npz,
     ))
+}
+
+/// F(z, u) for every row, in batches of [`BATCH`], each reported as a
+/// position of the caller's stage.
+pub(crate) fn predict_all(
+    bundle: &mut Bundle,
+    z: &[f32],
+    u: &[f32],
+    report: &dyn Report,
+) -> Result<Vec<f32>> {
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let n = u.len() / du.max(1);
+    let mut z_pred = Vec::with_capacity(n * dz);
+    for start in (0..n).step_by(BATCH) {
+        let end = (start + BATCH).min(n);
+        z_pred.extend(bundle.predict(
+            end - start,
+            &z[start * dz..end * dz],
+            &u[start * du..end * du],
+        )?);
+        report.position(end as u64, n as u64, "");
+    }
+    Ok(z_pred)
 }
 
 /// Encodes `obs_path` and writes the transitions to `out` atomically; with
