@@ -1,5 +1,6 @@
 # The two commands of the README:
-#   make demo   fits, calibrates and evaluates a kNN detector on generated data
+#   make demo   the main job on the Dubins car: data, encode, fit and calibrate
+#               a flow-matching detector, and filter a random policy closed loop
 #   make test   runs the whole test suite
 # Both install what they need first (Debian packages for FAISS and OpenBLAS).
 
@@ -13,7 +14,7 @@ OODTOOL := target/debug/oodtool
 ORT_VERSION := 1.31.1
 ORT_LIB := deps/onnxruntime/libonnxruntime.so
 
-.PHONY: deps build fixtures fixtures-models demo test lint bench install-capi python-package
+.PHONY: deps build fixtures fixtures-models demo quickstart test lint bench install-capi python-package
 
 deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -52,17 +53,39 @@ build: deps
 fixtures: deps
 	$(CARGO) build --locked --manifest-path tests/fixtures/Cargo.toml --target-dir target/fixtures
 
+# The main job, from committed bundles: Dubins demonstrations, encoded by the
+# sensitivity-regularized lam10_zu4 model, a flow-matching detector fitted
+# and calibrated by the CLI, then the random reference policy closed loop,
+# unfiltered against filtered, over the same 200 trial seeds.
+DUBINS := target/debug/dubins
+LAM := models/dubins/lam10_zu4
 demo: build
 	rm -rf $(DEMO) && mkdir -p $(DEMO)
-	cd $(DEMO) && ../../$(OODTOOL) synth --out-prefix all --episodes 200 --steps 50 --dz 8
-	cd $(DEMO) && ../../$(OODTOOL) split --data all.npz --by episode --fractions 0.7,0.15,0.15 --seed 0 --out-prefix d
-	cd $(DEMO) && ../../$(OODTOOL) plugins
-	cd $(DEMO) && ../../$(OODTOOL) fit --surrogate knn --train d_train.npz --out det --config k=20
-	cd $(DEMO) && ../../$(OODTOOL) calibrate --detector det --data d_cal.npz --alpha 0.1 --alpha 0.05
-	cd $(DEMO) && ../../$(OODTOOL) score --detector det --data d_test.npz --out scores.csv
-	cd $(DEMO) && ../../$(OODTOOL) eval --detector det --id d_test.npz --ood all_ood.npz
-	cd $(DEMO) && ../../$(OODTOOL) inspect det
+	@echo "== 1/5 Dubins demonstrations: 300 episodes, seed 0"
+	$(DUBINS) generate --out $(DEMO)/data --seed 0 --episodes 300
+	@echo "== 2/5 encoding them with $(LAM)"
+	$(OODTOOL) encode --model $(LAM) --obs $(DEMO)/data/train.npz --out $(DEMO)/train.npz
+	$(OODTOOL) encode --model $(LAM) --obs $(DEMO)/data/cal.npz --out $(DEMO)/cal.npz
+	@echo "== 3/5 fitting a flow-matching detector on the train split"
+	$(OODTOOL) fit --surrogate fm --train $(DEMO)/train.npz --out $(DEMO)/fm
+	@echo "== 4/5 calibrating it at alpha 0.1 on the held-out episodes"
+	$(OODTOOL) calibrate --detector $(DEMO)/fm --data $(DEMO)/cal.npz --alpha 0.1
+	@echo "== 5/5 closed loop: the random policy unfiltered, filtered (K = 16), and the oracle"
+	target/debug/planner table --models $(LAM) --detector $(DEMO)/fm --trials 200
 	@echo "demo files are in $(DEMO)/"
+
+# The synthetic quick start: the CLI end to end on generated latents.
+quickstart: build
+	rm -rf $(DEMO)-quick && mkdir -p $(DEMO)-quick
+	cd $(DEMO)-quick && ../../$(OODTOOL) synth --out-prefix all --episodes 200 --steps 50 --dz 8
+	cd $(DEMO)-quick && ../../$(OODTOOL) split --data all.npz --by episode --fractions 0.7,0.15,0.15 --seed 0 --out-prefix d
+	cd $(DEMO)-quick && ../../$(OODTOOL) plugins
+	cd $(DEMO)-quick && ../../$(OODTOOL) fit --surrogate knn --train d_train.npz --out det --config k=20
+	cd $(DEMO)-quick && ../../$(OODTOOL) calibrate --detector det --data d_cal.npz --alpha 0.1 --alpha 0.05
+	cd $(DEMO)-quick && ../../$(OODTOOL) score --detector det --data d_test.npz --out scores.csv
+	cd $(DEMO)-quick && ../../$(OODTOOL) eval --detector det --id d_test.npz --ood all_ood.npz
+	cd $(DEMO)-quick && ../../$(OODTOOL) inspect det
+	@echo "quick-start files are in $(DEMO)-quick/"
 
 test: build fixtures $(PYENV)/bin/python
 	$(CARGO) test --workspace --locked

@@ -14,6 +14,7 @@
 
 pub mod calibration;
 pub mod data;
+pub mod detectability;
 pub mod detector;
 pub mod discovery;
 mod error;

@@ -15,6 +15,10 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use crate::detectability::{
+    deviation_to_cross, fraction_at_most, mean_range, quantile_of, required_margin, score_moved,
+    FD_STEP,
+};
 use crate::metrics::{auroc, rate_above};
 use crate::progress::Report;
 use crate::scoring::{nonfinite_rows, score_all};
@@ -66,67 +70,6 @@ pub struct Prediction {
     /// must reach for that, to first order. tau itself moves when the model
     /// is retrained, so it is a target to aim for, not a guarantee.
     pub required_gain: f64,
-}
-
-fn quantile_of(mut v: Vec<f64>, q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
-
-/// The finite-difference step along the perturbation, as a fraction of the
-/// control range (averaged over dimensions).
-pub const FD_STEP: f32 = 0.01;
-
-fn mean_range(c: &Control) -> f32 {
-    let n = c.low.len().max(1) as f32;
-    c.low
-        .iter()
-        .zip(&c.high)
-        .map(|(lo, hi)| hi - lo)
-        .sum::<f32>()
-        / n
-}
-
-/// The first-order deviation for a row scoring `s0`, and `s_step` a step
-/// `step` along the perturbation.
-pub fn deviation_to_cross(s0: f32, s_step: f32, step: f32, tau: f32) -> f64 {
-    // Unscorable transitions count as detected, as the measured rate does.
-    if s0 > tau || s0.is_nan() || s_step.is_infinite() || s_step.is_nan() {
-        return 0.0;
-    }
-    let rate = (s_step as f64 - s0 as f64) / step as f64;
-    if rate > 0.0 && rate.is_finite() {
-        (tau as f64 - s0 as f64) / rate
-    } else {
-        f64::INFINITY
-    }
-}
-
-fn fraction_at_most(v: &[f64], bound: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.iter().filter(|&&x| x <= bound).count() as f64 / v.len() as f64
-}
-
-/// Runs (z, u) through the dynamics in batches and scores the transitions.
-fn score_moved(
-    bundle: &mut Bundle,
-    detector: &mut Detector,
-    z: &[f32],
-    u: &[f32],
-    report: &dyn Report,
-) -> Result<(Vec<f32>, crate::scoring::Scored)> {
-    let (dz, du) = (bundle.dz(), bundle.du());
-    let n = u.len() / du.max(1);
-    let z_pred = crate::world_model::encode::predict_all(bundle, z, u, &crate::progress::NoReport)?;
-    let t = oodtool_sdk::Transitions::new(n, dz, du, z, u, &z_pred)
-        .map_err(|e| Error::Internal(e.message))?;
-    let scored = score_all(&mut detector.instance, &t, &nonfinite_rows(&t), report);
-    Ok((z_pred, scored))
 }
 
 /// The demonstrated transitions of a group.
@@ -374,13 +317,13 @@ pub fn evaluate_perturbations(
                             .iter()
                             .map(|&i| (th.tau as f64 - base.scores[i] as f64).max(0.0))
                             .collect();
-                        let required_shift = quantile_of(gaps, fraction);
+                        let (required_shift, required_gain) = required_margin(gaps, fraction, size);
                         Prediction {
                             alpha: th.alpha.get(),
                             detection: fraction_at_most(&estimates, size as f64),
                             median_deviation: quantile_of(estimates, 0.5),
                             required_shift,
-                            required_gain: (required_shift / size as f64).powi(2),
+                            required_gain,
                         }
                     })
                     .collect(),

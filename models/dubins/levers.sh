@@ -4,7 +4,7 @@
 # true response), to find what makes the regularizer act. Each run resumes from
 # the vanilla run's warm-up checkpoint when its warm-up is the same (the
 # fingerprint decides), writes models/dubins/runs/<lever>_seed<S>.json and a
-# bundle at target/dubins/bundles/<lever>_seed<S>/ (or models/dubins/<lever>/,
+# bundle at target/dubins/bundles/<lever>_seed<S>/ (or under models/dubins/,
 # see COMMITTED), where `dubins report` finds it. SEED picks the seed (default 0).
 #
 #   models/dubins/levers.sh                 # every lever, in the order below
@@ -39,8 +39,9 @@ lever_args() {
     *) echo "unknown lever '$1'" >&2; return 1 ;;
   esac
 }
-# Seed 0's bundle of these is committed, at models/dubins/<lever>/: the
-# support-specific regularized model the safety filter runs on.
+# Seeds 0 and 1 of these are committed, at models/dubins/<lever>/ and
+# models/dubins/<lever>_seed1/: the support-specific regularized model the
+# safety filter runs on, and its second seed.
 COMMITTED="lam10_zu4"
 ALL="lam10 lam100 lam1000 lam10_beta0.1 lam10_zu4 lam10_g3x lam10_gmedian layernorm layernorm_lam10"
 
@@ -50,7 +51,10 @@ for lever in ${*:-$ALL}; do
   extra=$(lever_args "$lever")
   echo "== $lever: $extra [$(( $(date +%s) - t0 ))s]"
   bundle=$OUT/bundles/${lever}_seed$SEED
-  [[ "$SEED" = 0 && " $COMMITTED " == *" $lever "* ]] && bundle=models/dubins/$lever
+  if [[ " $COMMITTED " == *" $lever "* ]]; then
+    [ "$SEED" = 0 ] && bundle=models/dubins/$lever
+    [ "$SEED" = 1 ] && bundle=models/dubins/${lever}_seed1
+  fi
   # shellcheck disable=SC2086 # $extra is a list of arguments
   "$PY" models/dubins/train.py --data "$OUT/data" --probe "$OUT/probe/test.npz" --seed "$SEED" --steps "$STEPS" \
     --ckpt-dir "$OUT/ckpt" --variant "$lever" --export "$bundle" $extra \

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Regenerate the Dubins world models from scratch: the data, vanilla and
 # sensitivity-regularized models for each seed, their evaluation JSON
-# (models/dubins/runs/), and the bundles: seed 0's are committed
-# (models/dubins/vanilla, models/dubins/regularized), the other seeds' go to
+# (models/dubins/runs/), and the bundles: seeds 0 and 1 are committed
+# (models/dubins/vanilla, models/dubins/regularized, models/dubins/<variant>_seed1),
+# the other seeds' go to
 # target/dubins/bundles/<variant>_seed<S>/; then the lever study of
 # models/dubins/levers.sh (seed 0; two of them on the others). Then checks
 # the committed bundles with the oodtool CLI, and prints how long it all took.
@@ -36,7 +37,12 @@ for seed in $SEEDS; do
   for variant in vanilla regularized; do
     lam=0
     [ "$variant" = regularized ] && lam=0.4
-    if [ "$seed" = 0 ]; then bundle=models/dubins/$variant; else bundle=$OUT/bundles/${variant}_seed$seed; fi
+    # Seeds 0 and 1 are committed (seed 1 as the twins the closed-loop comparisons need).
+    case "$seed" in
+      0) bundle=models/dubins/$variant ;;
+      1) bundle=models/dubins/${variant}_seed1 ;;
+      *) bundle=$OUT/bundles/${variant}_seed$seed ;;
+    esac
     echo "== $variant seed $seed -> $bundle [$(elapsed)]"
     # The regularized run starts from the vanilla run's warm-up checkpoint (identical up to there).
     "$PY" models/dubins/train.py --data "$OUT/data" --probe "$OUT/probe/test.npz" --seed "$seed" --lam "$lam" \

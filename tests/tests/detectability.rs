@@ -1,6 +1,7 @@
 //! The first-order detectability estimate of `oodtool perturb` against the
 //! detection it measures, on the committed Dubins models: for |du| <= 0.25
-//! the predicted kNN detection rate is within 0.05 of the measured one.
+//! the predicted kNN detection rate is within 0.05 of the measured one, and
+//! `oodtool sensitivity --detector` predicts the same on the same rows.
 
 use std::path::Path;
 use std::process::Command;
@@ -34,7 +35,7 @@ fn predicted_knn_detection_matches_the_measured_on_the_committed_models() {
     for model in ["vanilla", "regularized", "lam10_zu4"] {
         let m = workspace_root().join("models/dubins").join(model);
         let m = m.to_str().unwrap();
-        for part in ["train", "cal"] {
+        for part in ["train", "cal", "test"] {
             ok(
                 d,
                 &[
@@ -98,6 +99,44 @@ fn predicted_knn_detection_matches_the_measured_on_the_committed_models() {
             serde_json::from_str(&std::fs::read_to_string(d.join(&json)).unwrap()).unwrap();
         let rows = report["rows"].as_array().unwrap();
         assert_eq!(rows.len(), 2 * 3, "two sizes, three groups (all, 0, 1)");
+        let sens = ok(
+            d,
+            &[
+                "sensitivity",
+                "--model",
+                m,
+                "--data",
+                &format!("{model}_test.npz"),
+                "--detector",
+                &det,
+                "--du",
+                "0.1,0.25",
+                "--target-du",
+                "0.25",
+                "--json",
+            ],
+        );
+        let sens: serde_json::Value = serde_json::from_str(&sens).unwrap();
+        let est = &sens["detectability"]["per_alpha"][0];
+        for (j, r) in rows.iter().filter(|r| r["group"] == "all").enumerate() {
+            let from_perturb = r["predicted"][0]["detection"].as_f64().unwrap();
+            let (du, from_sensitivity) = (&est["predicted"][j][0], &est["predicted"][j][1]);
+            assert!((du.as_f64().unwrap() - r["du"].as_f64().unwrap()).abs() < 1e-6);
+            assert!(
+                (from_sensitivity.as_f64().unwrap() - from_perturb).abs() < 1e-9,
+                "{model}, |du| = {du}: sensitivity predicts {from_sensitivity}, perturb {from_perturb}"
+            );
+        }
+        let margin = &est["margin"];
+        assert!(margin["rows"].as_u64().unwrap() > 100, "{margin}");
+        let (shift, gain) = (
+            margin["required_shift"].as_f64().unwrap(),
+            margin["required_gain"].as_f64().unwrap(),
+        );
+        assert!(
+            shift > 0.0 && (gain - (shift / 0.25).powi(2)).abs() < 1e-9 * gain,
+            "{margin}"
+        );
         for r in rows {
             let measured = r["detection"][0][1].as_f64().unwrap();
             let predicted = r["predicted"][0]["detection"].as_f64().unwrap();

@@ -53,6 +53,41 @@ pub struct TableArgs {
     pub demos: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// A detector fitted and calibrated with the oodtool CLI on the one
+    /// bundle of --models: the configurations are then the unfiltered
+    /// policy, the oracle and this detector's filter (nothing is fitted).
+    #[arg(long, value_name = "DIR", conflicts_with = "surrogates")]
+    pub detector: Option<PathBuf>,
+}
+
+/// The vanilla model a model is compared with: `vanilla` for seed 0's
+/// names, `vanilla_seed<S>` for `<variant>_seed<S>`.
+fn twin(model: &str) -> String {
+    match model.rsplit_once("_seed") {
+        Some((_, seed)) if !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()) => {
+            format!("vanilla_seed{seed}")
+        }
+        _ => "vanilla".into(),
+    }
+}
+
+/// The variant without its seed suffix (the paper's rows are by variant).
+fn variant(model: &str) -> &str {
+    match model.rsplit_once("_seed") {
+        Some((v, seed)) if !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()) => v,
+        _ => model,
+    }
+}
+
+/// "A beats B" when the paired interval of the difference lies above 0.
+fn verdict(lo: f64, hi: f64) -> &'static str {
+    if lo > 0.0 {
+        "beats"
+    } else if hi < 0.0 {
+        "loses to"
+    } else {
+        "does not separate from"
+    }
 }
 
 /// What one configuration did over the trials.
@@ -115,6 +150,9 @@ fn run(
     let mut frame = vec![0u8; renderer.frame_len()];
     let mut observers: Vec<_> = judges.iter().map(|f| f.observer()).collect();
     for trial in 0..args.trials {
+        if trial > 0 && trial % 50 == 0 {
+            eprintln!("  {trial}/{} trials", args.trials);
+        }
         let seed = args.seed + trial as u64;
         let mut start_rng = StdRng::seed_from_u64(seed);
         let mut reference_rng = StdRng::seed_from_u64(seed ^ 0x0005_eed0_f7e5);
@@ -245,17 +283,26 @@ struct Row {
 pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path) -> Result<()> {
     let alpha = Alpha::new(0.1)?;
     let options = FilterOptions::with_plugin_dirs([plugin_dir]);
+    if args.detector.is_some() && args.models.len() != 1 {
+        anyhow::bail!(
+            "--detector belongs to one world model: give that bundle alone with --models"
+        );
+    }
     let mut rows: Vec<Row> = Vec::new();
+    let mut names: Vec<String> = Vec::new();
     let trial_seeds: Vec<String> = (0..args.trials)
         .map(|i| (args.seed + i as u64).to_string())
         .collect();
+    let fitted_on = match &args.detector {
+        Some(d) => format!("the detector {}", d.display()),
+        None => format!("{} demonstration episodes", args.demos),
+    };
     println!(
-        "closed loop: {} trials per configuration (trial seeds {}..={}), at most {} steps, alpha {alpha}, {} demonstration episodes",
+        "closed loop: {} trials per configuration (trial seeds {}..={}), at most {} steps, alpha {alpha}, {fitted_on}",
         args.trials,
         trial_seeds.first().map_or("", String::as_str),
         trial_seeds.last().map_or("", String::as_str),
         args.steps,
-        args.demos
     );
     for model in &args.models {
         let path = PathBuf::from(model);
@@ -263,26 +310,26 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
             .file_name()
             .map(|f| f.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let mut bundle = Bundle::open(&path, BundleOptions::default())
-            .with_context(|| format!("opening {}", path.display()))?;
-        eprintln!("{name}: encoding {} demonstration episodes", args.demos);
-        let (train, calibration) =
-            crate::demos::demonstrations(&mut bundle, renderer, args.demos, args.seed)?;
-        let mut filters = Vec::new();
-        for s in &args.surrogates {
-            eprintln!("{name}: fitting {s} on {} transitions", train.n);
-            let bundle = Bundle::open(&path, BundleOptions::default())?;
-            filters.push(crate::demos::fit_on(
-                bundle,
-                plugin_dir,
-                s,
-                &train,
-                &calibration,
-                args.seed,
-                alpha,
-                &options,
-            )?);
-        }
+        let (filters, surrogates) = match &args.detector {
+            Some(detector) => {
+                let f = Filter::open(&path, detector, &options)
+                    .with_context(|| format!("opening the detector {}", detector.display()))?;
+                for note in f.notes() {
+                    eprintln!("note: {note}");
+                }
+                let plugin = f.info().plugin.clone();
+                eprintln!(
+                    "{name}: {plugin} detector {} (tau {:.4} at alpha {alpha})",
+                    detector.display(),
+                    f.threshold(alpha)?.tau
+                );
+                (vec![f], vec![plugin])
+            }
+            None => (
+                fit_each(&path, &name, args, renderer, plugin_dir, alpha, &options)?,
+                args.surrogates.clone(),
+            ),
+        };
         let judges: Vec<&Filter> = filters.iter().collect();
         let k = args.candidates[0];
         for (config, policy) in [
@@ -298,7 +345,7 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
                 outcome,
             });
         }
-        for (f, s) in filters.iter().zip(&args.surrogates) {
+        for (f, s) in filters.iter().zip(&surrogates) {
             for &k in &args.candidates {
                 eprintln!("{name}: {s}, K = {k}");
                 let outcome = run(
@@ -316,9 +363,44 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
                 });
             }
         }
+        names = surrogates;
     }
-    print_table(&rows, &args.surrogates);
+    print_table(&rows, &names);
     Ok(())
+}
+
+/// Fits each of `--surrogates` on demonstrations encoded by the bundle at
+/// `path`, and calibrates it.
+fn fit_each(
+    path: &std::path::Path,
+    name: &str,
+    args: &TableArgs,
+    renderer: &Renderer,
+    plugin_dir: &std::path::Path,
+    alpha: Alpha,
+    options: &FilterOptions,
+) -> Result<Vec<Filter>> {
+    let mut bundle = Bundle::open(path, BundleOptions::default())
+        .with_context(|| format!("opening {}", path.display()))?;
+    eprintln!("{name}: encoding {} demonstration episodes", args.demos);
+    let (train, calibration) =
+        crate::demos::demonstrations(&mut bundle, renderer, args.demos, args.seed)?;
+    let mut filters = Vec::new();
+    for s in &args.surrogates {
+        eprintln!("{name}: fitting {s} on {} transitions", train.n);
+        let bundle = Bundle::open(path, BundleOptions::default())?;
+        filters.push(crate::demos::fit_on(
+            bundle,
+            plugin_dir,
+            s,
+            &train,
+            &calibration,
+            args.seed,
+            alpha,
+            options,
+        )?);
+    }
+    Ok(filters)
 }
 
 fn print_table(rows: &[Row], surrogates: &[String]) {
@@ -341,8 +423,9 @@ fn print_table(rows: &[Row], surrogates: &[String]) {
             Some(u) if u.config != r.config => {
                 let (lo, hi) = paired_interval(&o.safe, &u.outcome.safe);
                 format!(
-                    "{:+.3} [{lo:+.2},{hi:+.2}]",
-                    o.rho_succ() - u.outcome.rho_succ()
+                    "{:+.3} [{lo:+.2},{hi:+.2}]{}",
+                    o.rho_succ() - u.outcome.rho_succ(),
+                    if lo > 0.0 { "*" } else { "" }
                 )
             }
             _ => String::new(),
@@ -374,7 +457,7 @@ fn print_table(rows: &[Row], surrogates: &[String]) {
         let paper = r
             .surrogate
             .as_ref()
-            .and_then(|s| PAPER.iter().find(|p| p.0 == r.model && p.1 == s))
+            .and_then(|s| PAPER.iter().find(|p| p.0 == variant(&r.model) && p.1 == s))
             .map(|p| format!("{:.3} / {:.3} / {:.3}", p.2, p.3, p.4))
             .unwrap_or_default();
         println!(
@@ -388,27 +471,61 @@ fn print_table(rows: &[Row], surrogates: &[String]) {
             latency
         );
     }
+    println!(
+        "* the paired 95% interval lies above 0: the configuration beats the unfiltered policy"
+    );
     // Every regularized model against its vanilla twin, same configuration.
-    println!("regularized against vanilla (paired over the trial seeds, 95% interval of the rho_succ difference):");
-    for r in rows.iter().filter(|r| r.model != "vanilla") {
-        if let Some(v) = rows
-            .iter()
-            .find(|v| v.model == "vanilla" && v.config == r.config)
-        {
-            let (lo, hi) = paired_interval(&r.outcome.safe, &v.outcome.safe);
-            let verdict = if lo > 0.0 {
-                "beats"
-            } else if hi < 0.0 {
-                "loses to"
-            } else {
-                "does not separate from"
-            };
-            println!(
-                "  {} {}: {:+.3} [{lo:+.3}, {hi:+.3}]: {verdict} vanilla",
-                r.model,
-                r.config,
-                r.outcome.rho_succ() - v.outcome.rho_succ()
-            );
-        }
+    let compared: Vec<(&Row, &Row)> = rows
+        .iter()
+        .filter_map(|r| {
+            let twin = twin(&r.model);
+            (r.model != twin)
+                .then(|| {
+                    rows.iter()
+                        .find(|v| v.model == twin && v.config == r.config)
+                })
+                .flatten()
+                .map(|v| (r, v))
+        })
+        .collect();
+    if !compared.is_empty() {
+        println!("regularized against vanilla (paired over the trial seeds, 95% interval of the rho_succ difference):");
+    }
+    for (r, v) in compared {
+        let (lo, hi) = paired_interval(&r.outcome.safe, &v.outcome.safe);
+        println!(
+            "  {} {}: {:+.3} [{lo:+.3}, {hi:+.3}]: {} {}",
+            r.model,
+            r.config,
+            r.outcome.rho_succ() - v.outcome.rho_succ(),
+            verdict(lo, hi),
+            v.model
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_model_is_compared_with_the_vanilla_model_of_its_seed() {
+        assert_eq!(twin("lam10_zu4"), "vanilla");
+        assert_eq!(twin("lam10_zu4_seed1"), "vanilla_seed1");
+        assert_eq!(twin("regularized_seed12"), "vanilla_seed12");
+        assert_eq!(twin("odd_seedx"), "vanilla");
+        assert_eq!(variant("regularized_seed1"), "regularized");
+        assert_eq!(variant("lam10_zu4"), "lam10_zu4");
+    }
+
+    #[test]
+    fn a_difference_holds_only_when_its_interval_excludes_zero() {
+        assert_eq!(verdict(0.01, 0.2), "beats");
+        assert_eq!(verdict(-0.2, -0.01), "loses to");
+        assert_eq!(verdict(-0.01, 0.2), "does not separate from");
+        let a = vec![true; 50];
+        let b: Vec<bool> = (0..50).map(|i| i % 2 == 0).collect();
+        let (lo, hi) = paired_interval(&a, &b);
+        assert!(lo > 0.0 && hi <= 1.0, "{lo} {hi}");
     }
 }

@@ -152,11 +152,14 @@ pub struct Samples {
     pub high_support: Vec<bool>,
     /// Exact finite-difference norms, with --check-jvp.
     pub fd_norm2: Option<Vec<f64>>,
+    /// The detectability estimate at the detector's first alpha (the
+    /// deviation to be rejected), given a detector.
+    pub deviation: Option<Vec<f64>>,
 }
 
 impl Samples {
     /// Writes the per-sample values, atomically: `.csv` with columns
-    /// index,norm2,scale_free,knn_score,high_support[,fd_norm2], or `.npz`
+    /// index,norm2,scale_free,knn_score,high_support[,fd_norm2][,deviation], or `.npz`
     /// with one array per column.
     pub fn write(&self, path: &std::path::Path) -> Result<()> {
         let n = self.norm2.len();
@@ -165,8 +168,13 @@ impl Samples {
                 let fd = self.fd_norm2.is_some();
                 writeln!(
                     w,
-                    "index,norm2,scale_free,knn_score,high_support{}",
-                    if fd { ",fd_norm2" } else { "" }
+                    "index,norm2,scale_free,knn_score,high_support{}{}",
+                    if fd { ",fd_norm2" } else { "" },
+                    if self.deviation.is_some() {
+                        ",deviation"
+                    } else {
+                        ""
+                    }
                 )?;
                 for i in 0..n {
                     write!(
@@ -179,6 +187,9 @@ impl Samples {
                     )?;
                     if let Some(f) = &self.fd_norm2 {
                         write!(w, ",{}", f[i])?;
+                    }
+                    if let Some(d) = &self.deviation {
+                        write!(w, ",{}", d[i])?;
                     }
                     writeln!(w)?;
                 }
@@ -203,6 +214,10 @@ impl Samples {
                 .map_err(e)?;
                 if let Some(f) = &self.fd_norm2 {
                     w.add_array("fd_norm2", &ndarray::Array1::from(f.clone()))
+                        .map_err(e)?;
+                }
+                if let Some(d) = &self.deviation {
+                    w.add_array("deviation", &ndarray::Array1::from(d.clone()))
                         .map_err(e)?;
                 }
                 w.finish().map_err(e)?;
@@ -557,6 +572,7 @@ pub fn check(
             knn_score: knn,
             high_support: high,
             fd_norm2,
+            deviation: None,
         },
     ))
 }

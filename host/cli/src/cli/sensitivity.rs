@@ -1,9 +1,10 @@
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
+use oodtool::detectability::{self, DetectabilityReport};
 use oodtool::world_model::sensitivity::{check, Method, Quantiles, Request, SupportSpace};
 use oodtool::world_model::{Bundle, BundleOptions};
-use oodtool::TransitionSet;
+use oodtool::{Detector, TransitionSet};
 
 use super::{progress::Bars, PluginArgs};
 
@@ -61,6 +62,19 @@ pub struct SensitivityArgs {
     pub json: bool,
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// A detector calibrated on this bundle's transitions: estimate how
+    /// large a control deviation it can see on these rows.
+    #[arg(long, value_name = "DIR")]
+    pub detector: Option<PathBuf>,
+    /// Sizes to predict detection at, comma-separated (control units).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.1f32, 0.25, 0.5, 1.0], requires = "detector")]
+    pub du: Vec<f32>,
+    /// The deviation the margin recommendation aims to make detectable.
+    #[arg(long, default_value_t = 0.5, requires = "detector")]
+    pub target_du: f32,
+    /// The share of the high-support set it aims to make it detectable on.
+    #[arg(long, default_value_t = 0.5, requires = "detector")]
+    pub target_fraction: f64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -138,11 +152,43 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         &plugins.registry(),
         &Bars::new(),
     )?;
+    let mut samples = samples;
+    let detect = match &args.detector {
+        Some(dir) => {
+            let mut detector = Detector::open(dir, &plugins.registry())?;
+            let settings = detectability::Settings {
+                sizes: args.du.clone(),
+                target_du: args.target_du,
+                target_fraction: args.target_fraction,
+            };
+            let (d, per_row) = detectability::estimate(
+                &mut bundle,
+                &mut detector,
+                &set,
+                &samples.high_support,
+                &settings,
+                &Bars::new(),
+            )?;
+            for w in &d.warnings {
+                eprintln!("warning: {w}");
+            }
+            samples.deviation = Some(per_row);
+            Some(d)
+        }
+        None => None,
+    };
     if let Some(out) = &args.out {
         samples.write(out)?;
     }
     if args.json {
-        super::print_json(&report)?;
+        match &detect {
+            Some(d) => {
+                let mut v = serde_json::to_value(&report)?;
+                v["detectability"] = serde_json::to_value(d)?;
+                super::print_json(&v)?;
+            }
+            None => super::print_json(&report)?,
+        }
     } else {
         println!(
             "{} transitions; ||J_u F||_F^2 by {} ({} {}), high-support set: {} samples (beta = {}, k = {}, {:?} space)",
@@ -186,6 +232,9 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
                 c.disagreeing, report.n, c.tolerance, c.max_relative_error
             );
         }
+        if let Some(d) = &detect {
+            print_detectability(d, report.norm_high_support.median);
+        }
     }
     if let Some(c) = &report.jvp_check {
         if c.disagreeing > 0 {
@@ -197,4 +246,34 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn print_detectability(d: &DetectabilityReport, median_norm: f64) {
+    println!(
+        "\ndetectability by {} (first order, finite-difference step {:.4} along the control, away from the nearer bound), {} transitions:",
+        d.plugin, d.step, d.n
+    );
+    for a in &d.per_alpha {
+        let q = &a.deviation;
+        println!(
+            "alpha {} (tau {}): deviation to be rejected  q05 {:.4}  q25 {:.4}  median {:.4}  q75 {:.4}  q95 {:.4}; already rejected {:.3}",
+            a.alpha, a.tau, q.q05, q.q25, q.median, q.q75, q.q95, a.already_rejected
+        );
+        let pred: Vec<String> = a
+            .predicted
+            .iter()
+            .map(|(du, f)| format!("|du| {du}: {f:.3}"))
+            .collect();
+        println!("  predicted detection rate     {}", pred.join("  "));
+        let m = &a.margin;
+        println!(
+            "  margin: for a kNN score to cross tau at |du| = {} on {:.0}% of the {} high-support rows, the successor must move {:.4}: g >= {:.4} (the high-support median ||J_u F||^2 is {:.4}; tau moves when the model is retrained)",
+            m.du,
+            m.fraction * 100.0,
+            m.rows,
+            m.required_shift,
+            m.required_gain,
+            median_norm
+        );
+    }
 }
