@@ -39,6 +39,11 @@ pub struct CalibrationRecord {
     pub data: DataRecord,
     /// Alphas given to the calibrate call, in order; the first is the default.
     pub alphas: Vec<f64>,
+    /// The same alphas as the exact decimals the thresholds are computed
+    /// from; absent in detectors calibrated before they were kept (the
+    /// floats' shortest decimals stand in).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha_decimals: Option<Vec<String>>,
     /// One score per calibration transition, in data order.
     pub scores: Vec<f32>,
     /// sha256 of the plugin config the scores were made under (every key
@@ -47,6 +52,77 @@ pub struct CalibrationRecord {
     /// calibrated before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config_sha256: Option<String>,
+}
+
+impl CalibrationRecord {
+    pub fn new(
+        data: DataRecord,
+        alphas: &[Alpha],
+        scores: Vec<f32>,
+        config: &serde_json::Value,
+    ) -> CalibrationRecord {
+        CalibrationRecord {
+            data,
+            alphas: alphas.iter().map(|a| a.get()).collect(),
+            alpha_decimals: Some(alphas.iter().map(Alpha::to_string).collect()),
+            scores,
+            config_sha256: Some(config_sha256(config)),
+        }
+    }
+
+    /// The calibrated alphas, checked: at least one, each in (0, 1), and
+    /// the decimals matching the floats.
+    pub fn alphas(&self) -> std::result::Result<Vec<Alpha>, String> {
+        if self.alphas.is_empty() {
+            return Err("the calibration lists no alphas".into());
+        }
+        let parsed = match &self.alpha_decimals {
+            Some(d) if d.len() != self.alphas.len() => {
+                return Err(format!(
+                    "{} alpha decimals for {} alphas",
+                    d.len(),
+                    self.alphas.len()
+                ))
+            }
+            Some(d) => d
+                .iter()
+                .map(|s| s.parse::<Alpha>().map_err(|e| format!("alpha `{s}`: {e}")))
+                .collect::<std::result::Result<Vec<_>, _>>()?,
+            None => self
+                .alphas
+                .iter()
+                .map(|&a| Alpha::new(a).map_err(|e| format!("alpha {a}: {e}")))
+                .collect::<std::result::Result<Vec<_>, _>>()?,
+        };
+        if let Some((a, f)) = parsed
+            .iter()
+            .zip(&self.alphas)
+            .find(|(a, f)| (a.get() - **f).abs() > 1e-12)
+        {
+            return Err(format!("alpha decimal {a} does not match the alpha {f}"));
+        }
+        Ok(parsed)
+    }
+
+    /// Everything a reader relies on, so that a malformed file is refused
+    /// when it is read, not when a threshold is asked for.
+    fn validate(&self) -> std::result::Result<(), String> {
+        self.alphas()?;
+        if self.scores.is_empty() {
+            return Err("the calibration holds no scores".into());
+        }
+        if let Some(i) = self.scores.iter().position(|s| !s.is_finite()) {
+            return Err(format!("calibration score {i} is not finite"));
+        }
+        if self.data.n != self.scores.len() {
+            return Err(format!(
+                "the calibration data has {} rows but {} scores are recorded",
+                self.data.n,
+                self.scores.len()
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The hash [`CalibrationRecord::config_sha256`] records.
@@ -82,6 +158,27 @@ pub struct Meta {
 }
 
 impl Meta {
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.dz == 0 || self.du == 0 {
+            return Err(format!(
+                "dz = {} and du = {} must both be at least 1",
+                self.dz, self.du
+            ));
+        }
+        if self
+            .dz
+            .checked_add(self.du)
+            .and_then(|w| w.checked_mul(2))
+            .is_none()
+        {
+            return Err(format!("dz = {} and du = {} overflow", self.dz, self.du));
+        }
+        match &self.calibration {
+            Some(c) => c.validate().map_err(|e| format!("calibration: {e}")),
+            None => Ok(()),
+        }
+    }
+
     pub fn calibration(&self) -> Result<Option<Calibration>> {
         self.calibration
             .as_ref()
@@ -134,10 +231,8 @@ impl Meta {
         let (Some(rec), Some(cal)) = (&self.calibration, self.calibration()?) else {
             return Ok(Vec::new());
         };
-        rec.alphas
-            .iter()
-            .map(|&a| Ok(cal.threshold(Alpha::new(a)?)))
-            .collect()
+        let alphas = rec.alphas().map_err(Error::Usage)?;
+        Ok(alphas.into_iter().map(|a| cal.threshold(a)).collect())
     }
 }
 
@@ -206,8 +301,11 @@ pub fn read_meta(dir: &Path) -> Result<Meta> {
             ),
         ));
     }
-    serde_json::from_value(value)
-        .map_err(|e| Error::input(&path, format!("malformed detector metadata: {e}")))
+    let meta: Meta = serde_json::from_value(value)
+        .map_err(|e| Error::input(&path, format!("malformed detector metadata: {e}")))?;
+    meta.validate()
+        .map_err(|e| Error::input(&path, format!("malformed detector metadata: {e}")))?;
+    Ok(meta)
 }
 
 /// A detector opened for scoring: its metadata and a live plugin instance
@@ -260,7 +358,13 @@ impl Detector {
         }
         let config =
             serde_json::to_string(&meta.config).map_err(|e| Error::Internal(e.to_string()))?;
-        let mut instance = lib.create(&config).map_err(|e| Error::plugin(name, e))?;
+        let mut instance = lib.create(&config).map_err(|e| match e.kind {
+            oodtool_sdk::ErrorKind::Config => Error::input(
+                meta_path(dir),
+                format!("plugin `{name}` refuses the config recorded here: {e}"),
+            ),
+            _ => Error::plugin(name, e),
+        })?;
         instance.load(&state).map_err(|e| Error::plugin(name, e))?;
         Ok(Detector {
             dir: dir.to_owned(),
@@ -278,7 +382,11 @@ impl Detector {
         };
         let alpha = match alpha {
             Some(a) => a,
-            None => Alpha::new(self.meta.calibration.as_ref().expect("calibrated").alphas[0])?,
+            None => {
+                let rec = self.meta.calibration.as_ref().expect("calibrated");
+                rec.alphas()
+                    .map_err(|e| Error::input(meta_path(&self.dir), e))?[0]
+            }
         };
         Ok(Some(cal.threshold(alpha)))
     }

@@ -265,12 +265,12 @@ pub fn calibrate(
         return Err(infinite_threshold_error(t, "--allow-infinite-threshold"));
     }
     let replaced = det.meta.calibration.is_some();
-    det.meta.calibration = Some(CalibrationRecord {
-        data: data_record_with(data, data_sha256, set.n),
-        alphas: alphas.iter().map(|a| a.get()).collect(),
-        scores: scored.scores,
-        config_sha256: Some(detector::config_sha256(&det.meta.config)),
-    });
+    det.meta.calibration = Some(CalibrationRecord::new(
+        data_record_with(data, data_sha256, set.n),
+        alphas,
+        scored.scores,
+        &det.meta.config,
+    ));
     detector::write_meta(dir, &det.meta)?;
     Ok(Calibrated {
         thresholds,

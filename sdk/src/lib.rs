@@ -48,6 +48,7 @@ mod config;
 mod error;
 mod export;
 mod library;
+pub mod limits;
 mod progress;
 mod surrogate;
 pub mod testing;

@@ -132,10 +132,7 @@ impl Filter {
         let calibration = Calibration::new(&rec.scores)
             .map_err(|e| Error::input(&meta_path, format!("calibration scores: {e}")))?;
         let alphas = rec
-            .alphas
-            .iter()
-            .map(|&a| Alpha::new(a))
-            .collect::<Result<Vec<_>>>()
+            .alphas()
             .map_err(|e| Error::input(&meta_path, format!("calibration alphas: {e}")))?;
         let mut notes = Vec::new();
         if let Some(n) = det.version_note {

@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use oodtool_sdk::limits;
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -194,6 +195,35 @@ impl Manifest {
         if self.latent.is_empty() {
             return Err("`latent` declares no parts".into());
         }
+        // Every per-step size is checked before anything multiplies it by a
+        // batch: a shape that overflows, or whose one step would not fit in
+        // memory, is refused here.
+        let shapes = self
+            .latent
+            .iter()
+            .map(|p| (format!("latent part `{}`", p.name), &p.shape))
+            .chain(
+                self.observations
+                    .iter()
+                    .map(|o| (format!("observation `{}`", o.name), &o.shape)),
+            );
+        let mut dz = 0usize;
+        for (what, shape) in shapes {
+            if shape.contains(&0) {
+                return Err(format!(
+                    "{what} has shape {shape:?}: every dimension must be at least 1"
+                ));
+            }
+            let n = limits::product(&format!("the shape {shape:?} of {what}"), shape)?;
+            limits::allocation(&format!("one step of {what} (shape {shape:?})"), n, 8)?;
+            if what.starts_with("latent") {
+                dz = dz
+                    .checked_add(n)
+                    .ok_or_else(|| "the latent parts' sizes overflow".to_owned())?;
+            }
+        }
+        limits::allocation("one latent row (Dz)", dz, 8)?;
+        limits::allocation("`control.dim`", self.control.dim, 8)?;
         let c = &self.control;
         if c.dim == 0 || c.low.len() != c.dim || c.high.len() != c.dim {
             return Err(format!(

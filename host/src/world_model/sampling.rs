@@ -9,6 +9,7 @@ use super::encode::{Encoded, BATCH};
 use super::manifest::Prior;
 use super::Bundle;
 use crate::{Error, Result};
+use oodtool_sdk::limits;
 
 /// Replaces each transition by `k` copies whose z_pred is drawn from the
 /// prior (seeded); the copies of one transition are consecutive and `sample`
@@ -29,6 +30,11 @@ pub fn sample_successors(
         )));
     }
     let (dz, du, m) = (bundle.dz(), bundle.du(), enc.rows.len());
+    // z, u and z_pred for every sampled row, in f32.
+    let what = format!("--samples {k} ({m} transitions x {k} successors)");
+    limits::product(&what, &[m, k, 2 * dz + du])
+        .and_then(|n| limits::allocation(&what, n, 4))
+        .map_err(Error::Usage)?;
     let mut rng = StdRng::seed_from_u64(seed);
     let parts = bundle.manifest.latent.clone();
     let priors = bundle.manifest.dynamics.prior.clone();

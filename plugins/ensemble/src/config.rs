@@ -63,6 +63,7 @@ impl EnsembleConfig {
         }
         oodtool_mlp::check_training(
             &[
+                ("members", self.members),
                 ("width", self.width),
                 ("depth", self.depth),
                 ("epochs", self.epochs),
@@ -72,6 +73,8 @@ impl EnsembleConfig {
             self.holdout,
         )
         .map_err(|(key, problem)| PluginError::config(key, problem))?;
+        oodtool_sdk::limits::threads("threads", self.threads)
+            .map_err(|e| PluginError::config("threads", e))?;
         if !self.min_log_var.is_finite() {
             return Err(PluginError::config("min_log_var", "must be finite"));
         }

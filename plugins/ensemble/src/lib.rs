@@ -175,6 +175,7 @@ impl Surrogate for Ensemble {
         let mut sizes = vec![din];
         sizes.extend(std::iter::repeat_n(cfg.width, cfg.depth));
         sizes.push(2 * dz);
+        oodtool_mlp::check_network(&sizes, cfg.members).map_err(PluginError::data)?;
         let total = (cfg.members * cfg.epochs) as u64;
         let mut members = Vec::with_capacity(cfg.members);
         for m in 0..cfg.members {

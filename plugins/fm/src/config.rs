@@ -62,6 +62,8 @@ impl FmConfig {
             self.holdout,
         )
         .map_err(|(key, problem)| PluginError::config(key, problem))?;
+        oodtool_sdk::limits::threads("threads", self.threads)
+            .map_err(|e| PluginError::config("threads", e))?;
         Ok(())
     }
 

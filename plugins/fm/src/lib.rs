@@ -228,6 +228,7 @@ impl Surrogate for FlowMatching {
         let mut sizes = vec![2 * dz + 1 + du];
         sizes.extend(std::iter::repeat_n(self.config.width, self.config.depth));
         sizes.push(dz);
+        oodtool_mlp::check_network(&sizes, 1).map_err(PluginError::data)?;
         let init = Mlp::init(&sizes, &mut rng);
         let epochs = self.config.epochs as u64;
         let mut done = |e: usize| {

@@ -2,7 +2,7 @@ use oodtool_sdk::{ConfigKey, PluginError};
 use serde::{Deserialize, Serialize};
 
 /// The most OpenMP threads a search may ask for.
-pub const MAX_THREADS: usize = 256;
+pub const MAX_THREADS: usize = oodtool_sdk::limits::MAX_THREADS;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

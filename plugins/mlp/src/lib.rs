@@ -72,22 +72,60 @@ impl EarlyStopping {
     }
 }
 
-/// Checks the training settings the trained surrogates share: every count at
-/// least 1, a positive finite learning rate, a held-out fraction in
-/// [0, 0.5). The error names the key and the problem.
+/// The largest value each shared training count may take: beyond these a
+/// network or a run is not a mistake to try but a way to exhaust the
+/// machine, and products of them stay far from overflow.
+pub const CAPS: &[(&str, usize)] = &[
+    ("width", 1 << 16),
+    ("depth", 256),
+    ("epochs", 1_000_000),
+    ("batch", 1 << 24),
+    ("steps", 100_000),
+    ("probes", 1 << 16),
+    ("members", 1024),
+];
+
+/// Checks the training settings the trained surrogates share: every count
+/// at least 1 and at most its cap in [`CAPS`], a positive finite learning
+/// rate, a held-out fraction in [0, 0.5). The error names the key and the
+/// problem.
 pub fn check_training(
     counts: &[(&'static str, usize)],
     learning_rate: f64,
     holdout: f64,
-) -> Result<(), (&'static str, &'static str)> {
+) -> Result<(), (&'static str, String)> {
     if let Some((key, _)) = counts.iter().find(|(_, v)| *v == 0) {
-        return Err((key, "must be at least 1"));
+        return Err((key, "must be at least 1".into()));
+    }
+    for (key, v) in counts {
+        if let Some((_, cap)) = CAPS.iter().find(|(k, _)| k == key) {
+            if v > cap {
+                return Err((key, format!("{v} is more than the cap of {cap}")));
+            }
+        }
     }
     if !(learning_rate > 0.0 && learning_rate.is_finite()) {
-        return Err(("learning_rate", "must be a positive number"));
+        return Err(("learning_rate", "must be a positive number".into()));
     }
     if !(0.0..0.5).contains(&holdout) {
-        return Err(("holdout", "must lie in [0, 0.5)"));
+        return Err(("holdout", "must lie in [0, 0.5)".into()));
     }
     Ok(())
+}
+
+/// Checks that `copies` networks of layer sizes `sizes` fit in memory in
+/// f32, with room for training (weights, gradients and two Adam moments:
+/// four copies each). Called once the data's width is known.
+pub fn check_network(sizes: &[usize], copies: usize) -> Result<(), String> {
+    use oodtool_sdk::limits;
+    let what = format!("a network of layer sizes {sizes:?} (x {copies})");
+    let mut params = 0usize;
+    for s in sizes.windows(2) {
+        let layer = limits::product(&what, &[s[0] + 1, s[1]])?;
+        params = params
+            .checked_add(layer)
+            .ok_or_else(|| format!("{what}: the parameter count overflows"))?;
+    }
+    let total = limits::product(&what, &[params, copies, 4])?;
+    limits::allocation(&what, total, 4).map(|_| ())
 }

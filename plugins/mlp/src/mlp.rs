@@ -51,7 +51,28 @@ impl Mlp {
         a: &'s mut Vec<f32>,
         b: &'s mut Vec<f32>,
     ) -> &'s [f32] {
-        debug_assert_eq!(x.len(), n * self.layers[0].n_in);
+        // The unsafe GEMM below trusts these lengths: a layer chain that does
+        // not fit together, or an input of the wrong length, panics here
+        // (a plugin's panic becomes an error at the ABI) instead.
+        let mut width = x.len();
+        for l in &self.layers {
+            let w = l.n_in.checked_mul(l.n_out);
+            assert!(
+                w == Some(l.w.len()) && l.b.len() == l.n_out,
+                "a layer of {} x {} holds {} weights and {} biases",
+                l.n_in,
+                l.n_out,
+                l.w.len(),
+                l.b.len()
+            );
+            assert_eq!(
+                Some(width),
+                n.checked_mul(l.n_in),
+                "a layer input of {width} values for {n} rows of {}",
+                l.n_in
+            );
+            width = n.saturating_mul(l.n_out);
+        }
         a.clear();
         a.extend_from_slice(x);
         let last = self.layers.len() - 1;
