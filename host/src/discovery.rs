@@ -136,6 +136,10 @@ pub fn load_one(path: &Path, allow_world_writable: bool) -> Status {
             ));
         }
     }
+    #[cfg(target_os = "linux")]
+    if let Some(reason) = crate::elfcheck::check(path) {
+        return Status::Rejected(format!("refused before loading: {reason}"));
+    }
     match PluginLibrary::load(path) {
         Ok(lib) => Status::Loaded(lib),
         Err(e) => Status::Rejected(e.to_string()),

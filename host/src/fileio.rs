@@ -1,21 +1,100 @@
 //! Writing files and folders so that a crash or an error never leaves a
 //! half-written one behind: everything goes to a temporary sibling first and
 //! is renamed into place.
+//!
+//! A temporary sibling is named `.<name>.tmp-<pid>` (or `.old-<pid>`). One
+//! left behind by a run that was killed is removed by the next run that
+//! writes the same output, once its process is gone. The live ones are
+//! listed, so that a binary's signal handler can remove them before it
+//! exits ([`remove_live_temporaries`]); the library installs no handler.
 
 use std::fs::{self, File};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use sha2::{Digest, Sha256};
 
 use crate::{Error, Result};
 
-fn sibling(path: &Path, tag: &str) -> PathBuf {
-    let name = path
-        .file_name()
+fn file_name(path: &Path) -> String {
+    path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".to_owned());
-    path.with_file_name(format!(".{name}.{tag}-{}", std::process::id()))
+        .unwrap_or_else(|| "out".to_owned())
+}
+
+fn sibling(path: &Path, tag: &str) -> PathBuf {
+    path.with_file_name(format!(".{}.{tag}-{}", file_name(path), std::process::id()))
+}
+
+/// Temporaries this process is writing now.
+static LIVE: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+fn live() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+    LIVE.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A temporary, listed while it lives.
+struct Temporary(PathBuf);
+
+impl Temporary {
+    fn new(path: PathBuf) -> Temporary {
+        live().push(path.clone());
+        Temporary(path)
+    }
+}
+
+impl Drop for Temporary {
+    fn drop(&mut self) {
+        live().retain(|p| p != &self.0);
+    }
+}
+
+/// Removes every temporary file and staging folder this process is writing
+/// now; for a signal handler, just before the process exits (the outputs
+/// themselves are never half-written, so nothing else needs undoing).
+pub fn remove_live_temporaries() {
+    for p in live().drain(..) {
+        let _ = fs::remove_dir_all(&p).or_else(|_| fs::remove_file(&p));
+    }
+}
+
+#[cfg(target_os = "linux")]
+fn process_alive(pid: u32) -> bool {
+    Path::new("/proc").join(pid.to_string()).exists()
+}
+
+#[cfg(not(target_os = "linux"))]
+fn process_alive(_pid: u32) -> bool {
+    // Without /proc, assume the owner may still be running.
+    true
+}
+
+/// Removes the temporaries of `path` left behind by runs whose process is
+/// gone (killed, or cut off by power loss).
+fn clean_stale(path: &Path) {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let prefix = format!(".{}.", file_name(path));
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name.strip_prefix(&prefix) else {
+            continue;
+        };
+        let pid = ["tmp-", "old-"]
+            .iter()
+            .find_map(|t| rest.strip_prefix(t))
+            .and_then(|p| p.parse::<u32>().ok());
+        if pid.is_some_and(|p| p != std::process::id() && !process_alive(p)) {
+            let p = e.path();
+            let _ = fs::remove_dir_all(&p).or_else(|_| fs::remove_file(&p));
+        }
+    }
 }
 
 /// Writes `path` through a temporary sibling: `write` fills the file, which
@@ -24,7 +103,9 @@ pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<()> {
+    clean_stale(path);
     let tmp = sibling(path, "tmp");
+    let _listed = Temporary::new(tmp.clone());
     let result = (|| {
         let mut file = File::create(&tmp)?;
         {
@@ -46,7 +127,9 @@ pub fn write_atomic_file(
     path: &Path,
     write: impl FnOnce(&mut File) -> std::io::Result<()>,
 ) -> Result<()> {
+    clean_stale(path);
     let tmp = sibling(path, "tmp");
+    let _listed = Temporary::new(tmp.clone());
     let result = (|| {
         let mut file = File::create(&tmp)?;
         write(&mut file)?;
@@ -64,6 +147,7 @@ pub struct StagedDir {
     tmp: PathBuf,
     target: PathBuf,
     done: bool,
+    _listed: Temporary,
 }
 
 impl StagedDir {
@@ -85,13 +169,16 @@ impl StagedDir {
         if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
             fs::create_dir_all(parent).map_err(|e| Error::io(parent, "cannot create", e))?;
         }
+        clean_stale(target);
         let tmp = sibling(target, "tmp");
         let _ = fs::remove_dir_all(&tmp);
+        let listed = Temporary::new(tmp.clone());
         fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, "cannot create", e))?;
         Ok(StagedDir {
             tmp,
             target: target.to_owned(),
             done: false,
+            _listed: listed,
         })
     }
 

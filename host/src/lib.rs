@@ -17,6 +17,8 @@ pub mod data;
 pub mod detectability;
 pub mod detector;
 pub mod discovery;
+#[cfg(target_os = "linux")]
+mod elfcheck;
 mod error;
 pub mod eval;
 pub(crate) mod fileio;
@@ -40,6 +42,7 @@ pub use data::TransitionSet;
 pub use detector::Detector;
 pub use discovery::{DiscoveryOptions, Registry};
 pub use error::{Error, Result};
+pub use fileio::remove_live_temporaries;
 pub use filter::{Candidates, Decision, Filter, FilterOptions};
 pub use progress::{NoReport, Report};
 

@@ -342,3 +342,152 @@ fn hostile_manifest_shapes_are_refused_naming_bundle_json() {
         assert!(!d.join("z.npz").exists());
     }
 }
+
+#[test]
+fn a_truncated_plugin_in_a_plugin_folder_is_listed_as_rejected_and_runs_go_on() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let plugins = d.join("plugins");
+    fs::create_dir(&plugins).unwrap();
+    fs::set_permissions(&plugins, fs::Permissions::from_mode(0o755)).unwrap();
+    let whole = fs::read(oodtool_tests::plugin_lib("oodtool_fm")).unwrap();
+    fs::write(plugins.join("liboodtool_fm_copy.so"), &whole[..200_000]).unwrap();
+    let p = plugins.to_str().unwrap();
+    let listed = ok(d, &["--plugin-dir", p, "plugins"]);
+    assert!(
+        listed.contains("liboodtool_fm_copy.so") && listed.contains("truncated"),
+        "{listed}"
+    );
+    Set::gaussian(300, 4, 2, 0.0, 1).write(&d.join("train.npz"));
+    ok(
+        d,
+        &[
+            "--plugin-dir",
+            p,
+            "fit",
+            "--surrogate",
+            "knn",
+            "--train",
+            "train.npz",
+            "--out",
+            "det",
+        ],
+    );
+}
+
+/// The entries of `d` that are temporaries (`.<name>.tmp-<pid>` and the like).
+fn temporaries(d: &Path) -> Vec<String> {
+    fs::read_dir(d)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.') && (n.contains(".tmp-") || n.contains(".old-")))
+        .collect()
+}
+
+#[test]
+fn an_interrupted_run_leaves_nothing_behind_and_stale_leftovers_are_cleaned() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    Set::gaussian(4000, 8, 2, 0.0, 1).write(&d.join("train.npz"));
+    // A leftover of a run that was killed (no process has this id).
+    fs::create_dir(d.join(".det.tmp-4194999")).unwrap();
+    fs::write(d.join(".det.tmp-4194999/state.bin"), b"partial").unwrap();
+    for signal in ["INT", "TERM"] {
+        let child = std::process::Command::new(oodtool_tests::oodtool_bin())
+            .args([
+                "fit",
+                "--surrogate",
+                "fm",
+                "--train",
+                "train.npz",
+                "--out",
+                "det",
+                "--force",
+                "--config",
+                "epochs=100000",
+                "--config",
+                "patience=100000",
+            ])
+            .current_dir(d)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Wait until it is training (its staging folder exists).
+        let t0 = std::time::Instant::now();
+        while !temporaries(d)
+            .iter()
+            .any(|n| n.ends_with(&child.id().to_string()))
+        {
+            assert!(t0.elapsed().as_secs() < 60, "the fit never started");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        assert!(
+            !d.join(".det.tmp-4194999").exists(),
+            "the stale leftover was not removed"
+        );
+        let killed = std::process::Command::new("kill")
+            .args([&format!("-{signal}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(130), "SIG{signal}: {:?}", o.status);
+        assert_eq!(temporaries(d), Vec::<String>::new(), "SIG{signal}");
+        assert!(!d.join("det").exists(), "SIG{signal}: a detector appeared");
+    }
+}
+
+#[test]
+fn a_closed_pipe_ends_the_output_without_a_panic() {
+    let mut child = std::process::Command::new(oodtool_tests::oodtool_bin())
+        .args(["plugins", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The read end is closed before the plugins are even loaded, as `| head`
+    // closes it after its lines: the output meets a closed pipe.
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_ne!(o.status.code(), Some(101), "{err}");
+}
+
+#[test]
+fn a_check_verdict_exits_3_and_a_nan_setting_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let m = model_fixture("mlp");
+    let (m, obs) = (
+        m.to_str().unwrap().to_owned(),
+        m.join("obs.npz").to_str().unwrap().to_owned(),
+    );
+    ok(
+        d,
+        &["encode", "--model", &m, "--obs", &obs, "--out", "z.npz"],
+    );
+    let sens = |extra: &[&str]| {
+        let mut a = vec!["sensitivity", "--model", &m, "--data", "z.npz", "--k", "5"];
+        a.extend(extra);
+        oodtool(d, &a)
+    };
+    let o = sens(&["--check-jvp"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // A tolerance no finite difference meets: the check's verdict, not a refusal.
+    let o = sens(&["--check-jvp", "--tolerance", "1e-15"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(stderr(&o).contains("disagrees"), "{}", stderr(&o));
+    for (flag, value) in [
+        ("--g", "NaN"),
+        ("--g", "inf"),
+        ("--tolerance", "NaN"),
+        ("--tolerance", "0"),
+    ] {
+        let o = sens(&["--check-jvp", flag, value]);
+        refused(&o, &format!("{flag} {value}"), &[flag]);
+    }
+}

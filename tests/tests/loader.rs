@@ -9,7 +9,7 @@ use oodtool::detector::check_plugin_version;
 use oodtool::discovery::{DiscoveryOptions, Registry, Status};
 use oodtool::scoring::score_all;
 use oodtool::NoReport;
-use oodtool_sdk::ErrorKind;
+use oodtool_sdk::{ErrorKind, NoProgress};
 use oodtool_tests::{fixture_lib, plugin_lib, Set};
 
 fn only(dir: &Path, allow_world_writable: bool) -> Registry {
@@ -233,4 +233,53 @@ fn knn_through_the_loaded_cdylib_reloads_with_identical_scores() {
     let mut sb = vec![0.0; 50];
     b.score(&queries.view(), &mut sb).unwrap();
     assert_eq!(sa, sb);
+}
+
+#[test]
+fn truncated_plugin_libraries_are_rejected_before_they_are_mapped() {
+    let dir = plugin_folder();
+    let whole = fs::read(plugin_lib("oodtool_knn")).unwrap();
+    fs::copy(
+        plugin_lib("oodtool_knn"),
+        dir.path().join("liboodtool_knn.so"),
+    )
+    .unwrap();
+    for cut in [100, 4096, 200_000, whole.len() / 2, whole.len() - 1] {
+        fs::write(dir.path().join(format!("libcut{cut}.so")), &whole[..cut]).unwrap();
+    }
+    let reg = only(dir.path(), false);
+    for cut in [100, 4096, 200_000, whole.len() / 2, whole.len() - 1] {
+        let reason = rejection(&reg, &format!("libcut{cut}.so"));
+        assert!(
+            reason.contains("truncated") || reason.contains("too short"),
+            "cut at {cut}: {reason}"
+        );
+    }
+    // The whole plugin beside them loads, and scores.
+    let lib = reg.get("knn").unwrap();
+    let set = Set::gaussian(50, 3, 1, 0.0, 4);
+    let mut inst = lib.create(r#"{"k": 3}"#).unwrap();
+    inst.fit(&set.view(), 0, &mut NoProgress).unwrap();
+    let mut out = vec![0.0f32; 50];
+    inst.score(&set.view(), &mut out).unwrap();
+    assert!(out.iter().all(|s| s.is_finite()));
+}
+
+#[test]
+fn a_symlink_into_a_world_writable_folder_is_judged_by_its_target() {
+    let safe = plugin_folder();
+    let open = tempfile::tempdir().unwrap();
+    fs::set_permissions(open.path(), fs::Permissions::from_mode(0o777)).unwrap();
+    let target = open.path().join("liboodtool_knn.so");
+    fs::copy(plugin_lib("oodtool_knn"), &target).unwrap();
+    fs::set_permissions(&target, fs::Permissions::from_mode(0o755)).unwrap();
+    std::os::unix::fs::symlink(&target, safe.path().join("liboodtool_knn.so")).unwrap();
+    let reason = rejection(&only(safe.path(), false), "liboodtool_knn.so");
+    assert!(
+        reason.contains("resolves to") && reason.contains("world-writable"),
+        "{reason}"
+    );
+    // A link to a file in a safe folder is fine.
+    fs::set_permissions(open.path(), fs::Permissions::from_mode(0o755)).unwrap();
+    assert!(only(safe.path(), false).get("knn").is_ok());
 }

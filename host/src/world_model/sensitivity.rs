@@ -454,6 +454,18 @@ pub fn check(
     if req.k == 0 || req.probes == 0 {
         return Err(Error::Usage("--k and --probes must be at least 1".into()));
     }
+    if !(req.g.is_finite() && req.g >= 0.0) {
+        return Err(Error::Usage(format!(
+            "--g must be a finite margin >= 0, got {}",
+            req.g
+        )));
+    }
+    if !(req.tolerance.is_finite() && req.tolerance > 0.0) {
+        return Err(Error::Usage(format!(
+            "--tolerance must be a finite number > 0, got {}",
+            req.tolerance
+        )));
+    }
     set.require_dims(
         bundle.dz(),
         bundle.du(),

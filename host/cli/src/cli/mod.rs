@@ -26,7 +26,10 @@ use oodtool::{DiscoveryOptions, Registry};
 /// calibration part, then `oodtool score` or `oodtool eval` new transitions, and `oodtool filter`
 /// to replay logged episodes through the safety filter.
 ///
-/// Exit codes: 0 success, 2 bad usage or bad input, 1 internal failure.
+/// Exit codes: 0 success; 1 internal failure; 2 bad usage or bad input
+/// (every refusal of an input); 3 a check flag's verdict on valid input
+/// (`sensitivity --check-jvp` found a disagreement); 130 interrupted
+/// (SIGINT or SIGTERM; the run's temporary files are removed).
 #[derive(Debug, Parser)]
 #[command(name = "oodtool", version, about, long_about)]
 pub struct Cli {
@@ -48,6 +51,21 @@ pub struct PluginArgs {
     #[arg(long, global = true)]
     pub allow_world_writable: bool,
 }
+
+/// The verdict of an explicit check flag on valid input: exit code 3.
+#[derive(Debug)]
+pub struct CheckFailed(pub String);
+
+impl std::fmt::Display for CheckFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for CheckFailed {}
+
+/// Exit code of a check that found a problem.
+pub const CHECK_FAILED: u8 = 3;
 
 impl PluginArgs {
     pub fn registry(&self) -> Registry {

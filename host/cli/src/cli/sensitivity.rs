@@ -22,7 +22,7 @@ use super::{progress::Bars, PluginArgs};
 ///
 /// Derivatives come from the bundle's JVP graph, or from central finite
 /// differences of the dynamics (step 1e-3 of the control range, one-sided at
-/// a bound). --check-jvp compares the two and exits 1 when any sample
+/// a bound). --check-jvp compares the two and exits 3 when any sample
 /// disagrees beyond --tolerance.
 #[derive(Debug, Args)]
 pub struct SensitivityArgs {
@@ -238,11 +238,11 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     }
     if let Some(c) = &report.jvp_check {
         if c.disagreeing > 0 {
-            eprintln!(
-                "error: the JVP graph disagrees with finite differences on {} samples (worst: {:?}); control range of the disagreement: {:?}",
+            return Err(super::CheckFailed(format!(
+                "the JVP graph disagrees with finite differences on {} samples (worst: {:?}); control range of the disagreement: {:?}",
                 c.disagreeing, c.worst, c.control_range_of_disagreement
-            );
-            std::process::exit(1);
+            ))
+            .into());
         }
     }
     Ok(())
