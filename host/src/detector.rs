@@ -346,6 +346,15 @@ impl Detector {
 
     pub fn open_with(dir: &Path, meta: Meta, lib: &PluginLibrary) -> Result<Detector> {
         let name = &meta.plugin.name;
+        if let Err(e) = semver::Version::parse(&meta.plugin.version) {
+            return Err(Error::input(
+                meta_path(dir),
+                format!(
+                    "the recorded plugin version `{}` is not a version: {e}",
+                    meta.plugin.version
+                ),
+            ));
+        }
         let version_note = check_plugin_version(&meta.plugin.version, &lib.info().version, name)?;
         let state_path = dir.join(STATE_FILE);
         let state = fs::read(&state_path)
@@ -365,7 +374,13 @@ impl Detector {
             ),
             _ => Error::plugin(name, e),
         })?;
-        instance.load(&state).map_err(|e| Error::plugin(name, e))?;
+        instance.load(&state).map_err(|e| match e.kind {
+            oodtool_sdk::ErrorKind::State | oodtool_sdk::ErrorKind::Data => Error::input(
+                &state_path,
+                format!("plugin `{name}` cannot restore this fitted state: {e}"),
+            ),
+            _ => Error::plugin(name, e),
+        })?;
         Ok(Detector {
             dir: dir.to_owned(),
             meta,

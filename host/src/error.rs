@@ -79,7 +79,24 @@ impl Error {
             Error::Plugin { source, .. } => {
                 matches!(source.kind, ErrorKind::Config | ErrorKind::Data)
             }
-            Error::Io { .. } | Error::Internal(_) | Error::Runtime(_) => false,
+            // A path the user chose that cannot be written there (no such
+            // folder, read-only, a file where a folder should be) is bad
+            // input; a full disk or a failing device is not.
+            Error::Io { source, .. } => {
+                use std::io::ErrorKind as K;
+                matches!(
+                    source.kind(),
+                    K::NotFound
+                        | K::PermissionDenied
+                        | K::ReadOnlyFilesystem
+                        | K::NotADirectory
+                        | K::IsADirectory
+                        | K::AlreadyExists
+                        | K::InvalidFilename
+                        | K::InvalidInput
+                )
+            }
+            Error::Internal(_) | Error::Runtime(_) => false,
         }
     }
 

@@ -23,7 +23,7 @@ fn file_name(path: &Path) -> String {
         .unwrap_or_else(|| "out".to_owned())
 }
 
-fn sibling(path: &Path, tag: &str) -> PathBuf {
+pub(crate) fn sibling(path: &Path, tag: &str) -> PathBuf {
     path.with_file_name(format!(".{}.{tag}-{}", file_name(path), std::process::id()))
 }
 
@@ -35,10 +35,10 @@ fn live() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
 }
 
 /// A temporary, listed while it lives.
-struct Temporary(PathBuf);
+pub(crate) struct Temporary(PathBuf);
 
 impl Temporary {
-    fn new(path: PathBuf) -> Temporary {
+    pub(crate) fn new(path: PathBuf) -> Temporary {
         live().push(path.clone());
         Temporary(path)
     }
@@ -72,7 +72,7 @@ fn process_alive(_pid: u32) -> bool {
 
 /// Removes the temporaries of `path` left behind by runs whose process is
 /// gone (killed, or cut off by power loss).
-fn clean_stale(path: &Path) {
+pub(crate) fn clean_stale(path: &Path) {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -173,7 +173,8 @@ impl StagedDir {
         let tmp = sibling(target, "tmp");
         let _ = fs::remove_dir_all(&tmp);
         let listed = Temporary::new(tmp.clone());
-        fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, "cannot create", e))?;
+        fs::create_dir(&tmp)
+            .map_err(|e| Error::io(target, "cannot create its staging folder", e))?;
         Ok(StagedDir {
             tmp,
             target: target.to_owned(),

@@ -128,20 +128,17 @@ pub fn split_by_episode(
 
     let mut parts = Vec::new();
     let mut written: Vec<(PathBuf, PathBuf)> = Vec::new();
+    let mut listed = Vec::new();
     let result = (|| {
         for (p, name) in names.iter().enumerate() {
             let rows: Vec<usize> = (0..n)
                 .filter(|&i| part_of_episode[index_of[&episode[i]]] == p)
                 .collect();
             let path = PathBuf::from(format!("{out_prefix}_{name}.npz"));
-            let tmp = path.with_file_name(format!(
-                ".{}.tmp-{}",
-                path.file_name()
-                    .map(|f| f.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                std::process::id()
-            ));
-            let file = File::create(&tmp).map_err(|e| Error::io(&tmp, "cannot create", e))?;
+            crate::fileio::clean_stale(&path);
+            let tmp = crate::fileio::sibling(&path, "tmp");
+            listed.push(crate::fileio::Temporary::new(tmp.clone()));
+            let file = File::create(&tmp).map_err(|e| Error::io(&path, "cannot create", e))?;
             written.push((tmp.clone(), path.clone()));
             let mut writer = NpzWriter::new(file);
             for (key, array) in &arrays {
@@ -151,13 +148,13 @@ pub fn split_by_episode(
                     array.clone()
                 };
                 out.write(&mut writer, key)
-                    .map_err(|e| Error::Internal(format!("{}: {e}", tmp.display())))?;
+                    .map_err(|e| Error::Internal(format!("{}: {e}", path.display())))?;
             }
             let file = writer
                 .finish()
-                .map_err(|e| Error::Internal(format!("{}: {e}", tmp.display())))?;
+                .map_err(|e| Error::Internal(format!("{}: {e}", path.display())))?;
             file.sync_all()
-                .map_err(|e| Error::io(&tmp, "cannot sync", e))?;
+                .map_err(|e| Error::io(&path, "cannot sync", e))?;
             parts.push(SplitPart {
                 name: name.clone(),
                 path,

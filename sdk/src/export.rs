@@ -2,7 +2,7 @@
 //! run under `catch_unwind`, so a panic becomes an error value instead of
 //! unwinding into the host (which would be undefined behaviour).
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::panic::{self, AssertUnwindSafe};
 use std::sync::Once;
 
@@ -21,14 +21,23 @@ use crate::{
 
 thread_local! {
     static LAST_PANIC: RefCell<Option<String>> = const { RefCell::new(None) };
+    /// How deep this thread is inside guarded plugin calls.
+    static IN_CALL: Cell<u32> = const { Cell::new(0) };
 }
 
-/// Replaces the default hook (which prints to stderr) with one that keeps the
-/// message and location for the error value: a library never prints.
+/// Wraps the process's panic hook: a panic inside a guarded plugin call is
+/// kept (message and location) for the error value and not printed, since a
+/// library never prints; any other panic goes to the hook that was there
+/// before, so a test binary's assertion messages still show.
 fn install_panic_hook() {
     static HOOK: Once = Once::new();
     HOOK.call_once(|| {
-        panic::set_hook(Box::new(|info| {
+        let previous = panic::take_hook();
+        panic::set_hook(Box::new(move |info| {
+            if IN_CALL.with(Cell::get) == 0 {
+                previous(info);
+                return;
+            }
             let payload = info.payload();
             let msg = payload
                 .downcast_ref::<&str>()
@@ -57,7 +66,10 @@ pub(crate) fn from_ffi(e: ErrorFfi) -> PluginError {
 
 fn guarded<R>(what: &str, f: impl FnOnce() -> Result<R, PluginError>) -> RResult<R, ErrorFfi> {
     install_panic_hook();
-    match panic::catch_unwind(AssertUnwindSafe(f)) {
+    IN_CALL.with(|c| c.set(c.get() + 1));
+    let result = panic::catch_unwind(AssertUnwindSafe(f));
+    IN_CALL.with(|c| c.set(c.get() - 1));
+    match result {
         Ok(Ok(v)) => ROk(v),
         Ok(Err(e)) => RErr(to_ffi(e)),
         Err(_) => {

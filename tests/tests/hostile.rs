@@ -491,3 +491,50 @@ fn a_check_verdict_exits_3_and_a_nan_setting_is_refused() {
         refused(&o, &format!("{flag} {value}"), &[flag]);
     }
 }
+
+#[test]
+fn bad_output_paths_and_tampered_detectors_exit_2_naming_the_users_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert!(calibrated(d, "0.3").status.success());
+    let score = |out: &str| {
+        oodtool(
+            d,
+            &[
+                "score",
+                "--detector",
+                "det",
+                "--data",
+                "test.npz",
+                "--out",
+                out,
+            ],
+        )
+    };
+    for out in ["no/such/folder/s.csv", "/proc/s.csv"] {
+        let o = score(out);
+        refused(&o, out, &[out]);
+        assert!(!stderr(&o).contains(".tmp-"), "{out}: {}", stderr(&o));
+    }
+    let good = fs::read_to_string(d.join("det/detector.json")).unwrap();
+    set_meta(d, |m| m["plugin"]["version"] = serde_json::json!("banana"));
+    refused(
+        &score("s.csv"),
+        "plugin version",
+        &["detector.json", "banana"],
+    );
+    fs::write(d.join("det/detector.json"), &good).unwrap();
+    // A replaced state with its hash rewritten to match.
+    let junk = vec![7u8; 1000];
+    fs::write(d.join("det/state.bin"), &junk).unwrap();
+    let sha = {
+        use sha2::Digest;
+        hex::encode(sha2::Sha256::digest(&junk))
+    };
+    set_meta(d, |m| {
+        m["state_sha256"] = serde_json::json!(sha);
+        m["state_bytes"] = serde_json::json!(1000);
+    });
+    refused(&score("s.csv"), "tampered state", &["state.bin"]);
+    assert!(!d.join("s.csv").exists());
+}
