@@ -6,6 +6,10 @@
 - noisy:  the linear model as a Gaussian prior with std 0.1 (1 + |u_0|);
 - mlp:    tanh MLP encoder and residual tanh MLP dynamics, with a JVP graph;
 - lying:  the mlp graphs under a manifest that declares a wrong latent size;
+- impostor: the linear bundle with the JVP graph of another linear model
+          (the same inputs and outputs), which `--check-jvp` must catch;
+- mirrored: the linear bundle with a JVP graph whose primal is right and
+          whose tangent is -J v (the right norms, the wrong directions);
 - rssm:   a small DreamerV3-style recurrent model: GRU core, categorical
           stochastic latent with unimix and a one-hot mode, deter and stoch as
           separate tensors, with observe, imagine and JVP graphs.
@@ -143,6 +147,52 @@ def lying():
         f.write("\n")
 
 
+def _linear_with_jvp(name, jvp_fn):
+    """The linear bundle's files with `jvp_fn` as its JVP graph."""
+    import tempfile
+
+    from oodtool_export import _save
+
+    src, out = os.path.join(OUT, "linear"), os.path.join(OUT, name)
+    os.makedirs(out, exist_ok=True)
+    for f in ("encoder.onnx", "dynamics.onnx", "obs.npz"):
+        shutil.copy(os.path.join(src, f), os.path.join(out, f))
+    with open(os.path.join(src, "bundle.json")) as f:
+        manifest = json.load(f)
+    manifest["name"] = name
+    with open(os.path.join(out, "bundle.json"), "w") as f:
+        json.dump(manifest, f, indent=2)
+        f.write("\n")
+    dz = manifest["latent"][0]["shape"][0]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "jvp.onnx")
+        _save(jvp_fn, [("B", dz), ("B", DU), ("B", DU)], ["z", "u", "v"], ["z_pred", "jvp"], path)
+        shutil.copy(path, os.path.join(out, "jvp.onnx"))
+
+
+def impostor():
+    from oodtool_export import jvp_of
+
+    k = jax.random.split(jax.random.PRNGKey(7), 2)
+    _, dyn, _, dz = linear_model()
+    a = jax.random.normal(k[0], (dz, dz), jnp.float32) * 0.3
+    b = jax.random.normal(k[1], (DU, dz), jnp.float32)
+    _linear_with_jvp("impostor", jvp_of(lambda z, u: z @ a + u @ b))
+
+
+def mirrored():
+    from oodtool_export import jvp_of
+
+    _, dyn, _, _ = linear_model()
+    right = jvp_of(dyn)
+
+    def wrong(z, u, v):
+        p, t = right(z, u, v)
+        return p, -t
+
+    _linear_with_jvp("mirrored", wrong)
+
+
 DETER, GROUPS, CLASSES, UNIMIX = 16, 4, 4, 0.01
 
 
@@ -230,5 +280,7 @@ if __name__ == "__main__":
     noisy()
     mlp()
     lying()
+    impostor()
+    mirrored()
     rssm()
     print("wrote", ", ".join(sorted(os.listdir(OUT))), "under", OUT)

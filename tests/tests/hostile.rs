@@ -538,3 +538,63 @@ fn bad_output_paths_and_tampered_detectors_exit_2_naming_the_users_file() {
     refused(&score("s.csv"), "tampered state", &["state.bin"]);
     assert!(!d.join("s.csv").exists());
 }
+
+#[test]
+fn a_jvp_graph_that_is_not_the_dynamics_derivative_fails_the_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let check = |name: &str| {
+        let m = model_fixture(name);
+        let (b, obs) = (m.to_str().unwrap(), m.join("obs.npz"));
+        let z = format!("{name}.npz");
+        ok(
+            d,
+            &[
+                "encode",
+                "--model",
+                b,
+                "--obs",
+                obs.to_str().unwrap(),
+                "--out",
+                &z,
+            ],
+        );
+        oodtool(
+            d,
+            &[
+                "sensitivity",
+                "--model",
+                b,
+                "--data",
+                &z,
+                "--k",
+                "5",
+                "--check-jvp",
+                "--json",
+            ],
+        )
+    };
+    let o = check("linear");
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // Another model's JVP graph with the same inputs and outputs: its
+    // primal outputs are not the dynamics graph's.
+    let o = check("impostor");
+    assert_eq!(o.status.code(), Some(3), "{}{}", stdout(&o), stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(
+        r["jvp_check"]["primal_disagreeing"].as_u64().unwrap() > 0,
+        "{r}"
+    );
+    // The right primal and norms, the wrong directions (-J v).
+    let o = check("mirrored");
+    assert_eq!(o.status.code(), Some(3), "{}{}", stdout(&o), stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let c = &r["jvp_check"];
+    assert_eq!(c["primal_disagreeing"], 0, "{r}");
+    assert_eq!(c["disagreeing"], r["n"], "{r}");
+    assert!(
+        stderr(&o).contains("outside the bundle's bounds"),
+        "{}",
+        stderr(&o)
+    );
+}

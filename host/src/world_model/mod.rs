@@ -3,6 +3,7 @@
 
 pub mod bundle;
 pub mod encode;
+pub mod jvp_check;
 pub mod manifest;
 pub mod runtime;
 pub mod sampling;

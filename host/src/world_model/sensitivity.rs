@@ -12,6 +12,8 @@ use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
+pub use super::jvp_check::JvpCheck;
+
 use super::manifest::PartKind;
 use super::Bundle;
 use crate::progress::Report;
@@ -43,9 +45,13 @@ pub struct Request {
     pub method: Method,
     pub seed: u64,
     pub support_space: SupportSpace,
-    /// Also compute finite differences and compare them with the JVP graph.
+    /// Also compare the JVP graph with the dynamics graph (see
+    /// [`super::jvp_check`]).
     pub check_jvp: bool,
     pub tolerance: f64,
+    /// The finite-difference step of that check, relative to the control
+    /// range.
+    pub fd_step: f64,
 }
 
 impl Default for Request {
@@ -60,6 +66,7 @@ impl Default for Request {
             support_space: SupportSpace::ZPred,
             check_jvp: false,
             tolerance: 1e-3,
+            fd_step: 1e-3,
         }
     }
 }
@@ -105,17 +112,6 @@ pub struct GroupShare {
     pub share_high_support: f64,
     /// Fraction of all samples with this value.
     pub share_all: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct JvpCheck {
-    pub tolerance: f64,
-    pub disagreeing: usize,
-    pub max_relative_error: f64,
-    /// Up to 10 sample indices with the largest disagreement.
-    pub worst: Vec<usize>,
-    /// Per control dimension, the range of u over the disagreeing samples.
-    pub control_range_of_disagreement: Vec<(f32, f32)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -500,23 +496,11 @@ pub fn check(
         )));
     }
     let norm2 = jacobian_norms(bundle, set, use_jvp, exact, req.probes, req.seed, report)?;
-    let fd_norm2 = if req.check_jvp {
-        Some(jacobian_norms(
-            bundle, set, false, true, req.probes, req.seed, report,
-        )?)
+    let (jvp_check, fd_norm2) = if req.check_jvp {
+        let (c, fd) = super::jvp_check::check_jvp(bundle, set, req.tolerance, req.fd_step, report)?;
+        (Some(c), Some(fd))
     } else {
-        None
-    };
-    let jvp_check = match (&fd_norm2, req.check_jvp) {
-        (Some(fd), true) => {
-            let exact_jvp = if exact {
-                norm2.clone()
-            } else {
-                jacobian_norms(bundle, set, true, true, req.probes, req.seed, report)?
-            };
-            Some(compare(&exact_jvp, fd, set, req.tolerance))
-        }
-        _ => None,
+        (None, None)
     };
 
     let knn = knn_scores(registry, set, req.support_space, req.k)?;
@@ -587,34 +571,4 @@ pub fn check(
             deviation: None,
         },
     ))
-}
-
-fn compare(jvp: &[f64], fd: &[f64], set: &TransitionSet, tol: f64) -> JvpCheck {
-    let rel: Vec<f64> = jvp
-        .iter()
-        .zip(fd)
-        .map(|(a, b)| (a - b).abs() / a.abs().max(b.abs()).max(1e-12))
-        .collect();
-    let bad: Vec<usize> = (0..rel.len()).filter(|&i| rel[i] > tol).collect();
-    let mut worst = bad.clone();
-    worst.sort_by(|&a, &b| rel[b].total_cmp(&rel[a]));
-    worst.truncate(10);
-    let du = set.du;
-    let control_range_of_disagreement = (0..du)
-        .map(|j| {
-            bad.iter()
-                .map(|&i| set.u[i * du + j])
-                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), x| {
-                    (lo.min(x), hi.max(x))
-                })
-        })
-        .filter(|(lo, hi)| lo <= hi)
-        .collect();
-    JvpCheck {
-        tolerance: tol,
-        disagreeing: bad.len(),
-        max_relative_error: rel.iter().copied().fold(0.0, f64::max),
-        worst,
-        control_range_of_disagreement,
-    }
 }

@@ -22,8 +22,11 @@ use super::{progress::Bars, PluginArgs};
 ///
 /// Derivatives come from the bundle's JVP graph, or from central finite
 /// differences of the dynamics (step 1e-3 of the control range, one-sided at
-/// a bound). --check-jvp compares the two and exits 3 when any sample
-/// disagrees beyond --tolerance.
+/// a bound). --check-jvp checks that the JVP graph is the derivative of the
+/// dynamics graph: its primal outputs against the dynamics outputs, and its
+/// tangent along each control direction against finite differences of the
+/// dynamics, as vectors (a disagreement is confirmed at half --fd-step).
+/// It exits 3 when any sample disagrees beyond --tolerance.
 #[derive(Debug, Args)]
 pub struct SensitivityArgs {
     #[arg(long, value_name = "DIR")]
@@ -49,8 +52,15 @@ pub struct SensitivityArgs {
     pub group: Option<String>,
     #[arg(long)]
     pub check_jvp: bool,
+    /// The largest relative disagreement --check-jvp accepts, for the
+    /// tangent vectors and for the primal outputs.
     #[arg(long, default_value_t = 1e-3)]
     pub tolerance: f64,
+    /// The finite-difference step of --check-jvp, relative to the control
+    /// range (a disagreement is confirmed at half this step before it is
+    /// reported).
+    #[arg(long, default_value_t = 1e-3)]
+    pub fd_step: f64,
     /// Seed of the Hutchinson probes.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -143,6 +153,7 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         },
         check_jvp: args.check_jvp,
         tolerance: args.tolerance,
+        fd_step: args.fd_step,
     };
     let (report, samples) = check(
         &mut bundle,
@@ -228,8 +239,15 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         }
         if let Some(c) = &report.jvp_check {
             println!(
-                "\nJVP vs finite differences: {} of {} samples disagree beyond {} (max relative error {:.2e})",
-                c.disagreeing, report.n, c.tolerance, c.max_relative_error
+                "\nJVP graph vs dynamics graph: primal outputs disagree on {} samples (max error {:.2e}); tangents vs finite differences (step {} of the range, confirmed at half of it; {} cleared by halving): {} of {} samples disagree beyond {} (max relative error {:.2e})",
+                c.primal_disagreeing,
+                c.primal_max_error,
+                c.fd_step,
+                c.cleared_by_halving,
+                c.disagreeing,
+                report.n,
+                c.tolerance,
+                c.max_relative_error
             );
         }
         if let Some(d) = &detect {
@@ -239,8 +257,9 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     if let Some(c) = &report.jvp_check {
         if c.disagreeing > 0 {
             return Err(super::CheckFailed(format!(
-                "the JVP graph disagrees with finite differences on {} samples (worst: {:?}); control range of the disagreement: {:?}",
-                c.disagreeing, c.worst, c.control_range_of_disagreement
+                "the JVP graph disagrees with the dynamics graph on {} samples ({} in the primal outputs; worst: {:?}); \
+                 {} of them have controls outside the bundle's bounds; control range of the disagreement: {:?}",
+                c.disagreeing, c.primal_disagreeing, c.worst, c.outside_bounds, c.control_range_of_disagreement
             ))
             .into());
         }
