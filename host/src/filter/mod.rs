@@ -19,6 +19,7 @@
 
 pub mod audit;
 mod candidates;
+pub mod deadline;
 mod memory;
 mod observer;
 mod options;
@@ -59,7 +60,7 @@ pub struct FilterInfo {
 
 pub struct Filter {
     bundle: Mutex<Bundle>,
-    surrogate: Mutex<SurrogateInstance>,
+    surrogate: deadline::Surrogate,
     info: FilterInfo,
     calibration: Calibration,
     thresholds: Vec<Threshold>,
@@ -207,7 +208,7 @@ impl Filter {
         };
         Ok(Filter {
             bundle: Mutex::new(bundle),
-            surrogate: Mutex::new(surrogate),
+            surrogate: deadline::Surrogate::new(surrogate, options.deadline)?,
             info,
             calibration,
             thresholds,
@@ -233,14 +234,20 @@ impl Filter {
     /// raw scores do not fail closed: non-finite inputs, errors and NaN
     /// scores are the caller's to handle, as the verbs do.
     pub fn with_surrogate<T>(&self, f: impl FnOnce(&mut SurrogateInstance) -> T) -> T {
-        f(&mut lock(&self.surrogate))
+        f(&mut self.surrogate.instance())
+    }
+
+    /// Whether a call missed the deadline of [`FilterOptions::deadline`]:
+    /// the plugin instance is then unusable and every call fails closed.
+    pub fn missed_deadline(&self) -> bool {
+        self.surrogate.missed_deadline()
     }
 
     /// The first panic of the filter's plugin instance, once it has
     /// panicked: from then on every transition scores +inf (OOD), and the
     /// filter must be opened again to score anything.
     pub fn plugin_panicked(&self) -> Option<String> {
-        lock(&self.surrogate).panicked().map(str::to_owned)
+        self.surrogate.instance().panicked().map(str::to_owned)
     }
 
     /// Notes from opening: a plugin version that differs from the one that

@@ -75,6 +75,12 @@ pub struct FilterOptions {
     /// The largest batch the warm-up runs through the graphs and the
     /// surrogate (the reference plus the candidates of one `filter` call).
     pub warm_up_rows: usize,
+    /// The longest a verb waits for the surrogate. `None` (the default)
+    /// scores on the caller's thread. With a deadline, one worker thread
+    /// scores (started when the filter opens); a call that misses it fails
+    /// closed and the plugin instance is unusable from then on. A stuck
+    /// plugin call cannot be preempted in-process (see `filter::deadline`).
+    pub deadline: Option<std::time::Duration>,
 }
 
 impl FilterOptions {
@@ -87,6 +93,7 @@ impl FilterOptions {
             allow_unbound_detector: false,
             allow_infinite_threshold: false,
             warm_up_rows: 65,
+            deadline: None,
         }
     }
 }

@@ -8,8 +8,7 @@ use oodtool_sdk::Transitions;
 
 use super::{lock, Candidates, Filter};
 use crate::calibration::{Alpha, Threshold};
-use crate::progress::NoReport;
-use crate::scoring::{nonfinite_rows, score_all, Scored};
+use crate::scoring::{nonfinite_rows, Scored};
 use crate::{Error, Result};
 
 /// Something the planner should know that does not stop the call.
@@ -186,7 +185,7 @@ impl Filter {
         let t = Transitions::new(n, dz, du, &rows.z, &rows.u, &z_pred)
             .map_err(|e| Error::Internal(e.to_string()))?;
         let skip = nonfinite_rows(&t);
-        let scored = score_all(&mut lock(&self.surrogate), &t, &skip, &NoReport);
+        let scored = self.surrogate.score(&t, &skip);
         Ok(ScoredRows { z_pred, scored })
     }
 
