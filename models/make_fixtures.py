@@ -10,6 +10,8 @@
           (the same inputs and outputs), which `--check-jvp` must catch;
 - mirrored: the linear bundle with a JVP graph whose primal is right and
           whose tangent is -J v (the right norms, the wrong directions);
+- fixed_batch: the linear bundle with an encoder whose batch dimension is
+          fixed at 3, which loads but cannot run on other batch sizes;
 - rssm:   a small DreamerV3-style recurrent model: GRU core, categorical
           stochastic latent with unimix and a one-hot mode, deter and stoch as
           separate tensors, with observe, imagine and JVP graphs.
@@ -193,6 +195,28 @@ def mirrored():
     _linear_with_jvp("mirrored", wrong)
 
 
+def fixed_batch():
+    import tempfile
+
+    from oodtool_export import _save
+
+    enc, _, _, _ = linear_model()
+    src, out = os.path.join(OUT, "linear"), os.path.join(OUT, "fixed_batch")
+    os.makedirs(out, exist_ok=True)
+    for f in ("dynamics.onnx", "jvp.onnx", "obs.npz"):
+        shutil.copy(os.path.join(src, f), os.path.join(out, f))
+    with open(os.path.join(src, "bundle.json")) as f:
+        manifest = json.load(f)
+    manifest["name"] = "fixed_batch"
+    with open(os.path.join(out, "bundle.json"), "w") as f:
+        json.dump(manifest, f, indent=2)
+        f.write("\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "encoder.onnx")
+        _save(enc, [(3, OBS)], ["obs"], ["z"], path)
+        shutil.copy(path, os.path.join(out, "encoder.onnx"))
+
+
 DETER, GROUPS, CLASSES, UNIMIX = 16, 4, 4, 0.01
 
 
@@ -282,5 +306,6 @@ if __name__ == "__main__":
     lying()
     impostor()
     mirrored()
+    fixed_batch()
     rssm()
     print("wrote", ", ".join(sorted(os.listdir(OUT))), "under", OUT)

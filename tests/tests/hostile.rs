@@ -598,3 +598,25 @@ fn a_jvp_graph_that_is_not_the_dynamics_derivative_fails_the_check() {
         stderr(&o)
     );
 }
+
+#[test]
+fn a_graph_that_loads_but_cannot_run_is_bad_input_naming_the_graph() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let m = model_fixture("fixed_batch");
+    let (b, obs) = (m.to_str().unwrap(), m.join("obs.npz"));
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            b,
+            "--obs",
+            obs.to_str().unwrap(),
+            "--out",
+            "z.npz",
+        ],
+    );
+    refused(&o, "fixed batch", &["encoder.onnx"]);
+    assert!(!d.join("z.npz").exists());
+}

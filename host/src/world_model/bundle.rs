@@ -501,11 +501,14 @@ impl Bundle {
     }
 }
 
+/// A graph that loads but cannot run on inputs of the manifest's shapes is
+/// the bundle's fault (a fixed batch dimension, an input the manifest does
+/// not describe), so it is bad input, naming the graph.
 fn run_error(file: &Path, e: ort::Error) -> Error {
-    Error::Internal(format!(
-        "{}: ONNX Runtime failed to run the graph: {e}",
-        file.display()
-    ))
+    Error::input(
+        file,
+        format!("ONNX Runtime cannot run this graph on inputs of the manifest's shapes: {e}"),
+    )
 }
 
 fn tensor(shape: Vec<usize>, data: &[f32]) -> Result<ort::session::SessionInputValue<'static>> {
