@@ -69,6 +69,10 @@ pub struct TransitionsFfi<'a> {
     pub z: RSlice<'a, f32>,
     pub u: RSlice<'a, f32>,
     pub z_pred: RSlice<'a, f32>,
+    /// Only in the `layout-skew` test build: a plugin whose boundary types
+    /// differ from the host's, which the host must refuse at load.
+    #[cfg(feature = "layout-skew")]
+    pub skew: u64,
 }
 
 /// The host's side of the progress/cancel channel.

@@ -68,6 +68,26 @@ impl fmt::Display for LoadError {
 
 impl std::error::Error for LoadError {}
 
+/// abi_stable's report of a layout mismatch dumps every type on the path to
+/// the one that differs (tens of kilobytes); a person needs the innermost
+/// type and what differs about it.
+fn layout_summary(report: &str) -> String {
+    const MARK: &str = "Layout of expected type: --- Type Layout --- type:";
+    let innermost = report.rfind(MARK).map(|i| {
+        let rest = &report[i + MARK.len()..];
+        rest[..rest.find(" size:").unwrap_or(rest.len())].to_owned()
+    });
+    let problems: Vec<&str> = report
+        .split("Error:")
+        .skip(1)
+        .map(|p| p.split(" Layout of").next().unwrap_or(p).trim())
+        .collect();
+    match (innermost, problems.is_empty()) {
+        (Some(t), false) => format!("in `{t}`: {}", problems.join("; ")),
+        _ => report.chars().take(2000).collect(),
+    }
+}
+
 fn load_error(path: &Path, e: LibraryError) -> LoadError {
     let one_line = |s: String| s.split_whitespace().collect::<Vec<_>>().join(" ");
     match e {
@@ -92,7 +112,7 @@ fn load_error(path: &Path, e: LibraryError) -> LoadError {
             host_sdk: crate::SDK_VERSION.to_owned(),
         },
         LibraryError::AbiInstability(e) => LoadError::AbiLayout {
-            detail: one_line(e.to_string()),
+            detail: layout_summary(&one_line(e.to_string())),
         },
         LibraryError::InvalidAbiHeader(h) => LoadError::IncompatibleAbiStable {
             detail: format!("{h:?}"),
@@ -212,6 +232,8 @@ fn ffi<'a>(t: &Transitions<'a>) -> TransitionsFfi<'a> {
         z: RSlice::from_slice(t.z()),
         u: RSlice::from_slice(t.u()),
         z_pred: RSlice::from_slice(t.z_pred()),
+        #[cfg(feature = "layout-skew")]
+        skew: 0,
     }
 }
 

@@ -54,14 +54,24 @@ pub fn fixtures_dir() -> &'static Path {
     DIR.get_or_init(|| {
         let root = workspace_root();
         let target = root.join("target").join("fixtures");
-        let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-            .args(["build", "--quiet", "--manifest-path"])
-            .arg(root.join("tests/fixtures/Cargo.toml"))
-            .arg("--target-dir")
-            .arg(&target)
-            .status()
-            .expect("run cargo for the fixtures");
-        assert!(status.success(), "building the fixture plugins failed");
+        // The skewed plugin is a workspace of its own (it needs a second
+        // package named oodtool-sdk); both build into the same folder.
+        for manifest in [
+            "tests/fixtures/Cargo.toml",
+            "tests/fixtures/skewed/Cargo.toml",
+        ] {
+            let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+                .args(["build", "--quiet", "--manifest-path"])
+                .arg(root.join(manifest))
+                .arg("--target-dir")
+                .arg(&target)
+                .status()
+                .expect("run cargo for the fixtures");
+            assert!(
+                status.success(),
+                "building the fixture plugins of {manifest} failed"
+            );
+        }
         target.join("debug")
     })
 }

@@ -283,3 +283,27 @@ fn a_symlink_into_a_world_writable_folder_is_judged_by_its_target() {
     fs::set_permissions(open.path(), fs::Permissions::from_mode(0o755)).unwrap();
     assert!(only(safe.path(), false).get("knn").is_ok());
 }
+
+#[test]
+fn a_plugin_whose_boundary_types_have_another_layout_is_refused_with_the_layout_reason() {
+    let dir = plugin_folder();
+    fs::copy(
+        fixture_lib("skewed_plugin"),
+        dir.path().join("libskewed_plugin.so"),
+    )
+    .unwrap();
+    fs::copy(
+        plugin_lib("oodtool_knn"),
+        dir.path().join("liboodtool_knn.so"),
+    )
+    .unwrap();
+    let reg = only(dir.path(), false);
+    let reason = rejection(&reg, "libskewed_plugin.so");
+    assert!(
+        reason.contains("ABI layout mismatch") && reason.contains("TransitionsFfi"),
+        "{reason}"
+    );
+    // Short enough to read: the innermost type and what differs.
+    assert!(reason.len() < 400, "{} bytes: {reason}", reason.len());
+    assert!(reg.get("knn").is_ok(), "the run goes on with the others");
+}
