@@ -160,6 +160,16 @@ impl<T: Surrogate> SurrogateFfi for Exported<T> {
 }
 
 extern "C" fn info_for<T: Surrogate>() -> RResult<PluginInfoFfi, ErrorFfi> {
+    // With panic = "abort" no panic can be caught at the boundary: the first
+    // one would abort the planner. Such a build describes itself as an
+    // error, so the host lists it as rejected and never calls it.
+    if !cfg!(panic = "unwind") {
+        return RErr(to_ffi(PluginError::new(
+            ErrorKind::Other,
+            "built with panic = \"abort\": its panics cannot be contained at the plugin boundary; \
+             build it with the default panic = \"unwind\"",
+        )));
+    }
     guarded("info", || {
         let info = T::info();
         Ok(PluginInfoFfi {

@@ -54,8 +54,8 @@ pub fn fixtures_dir() -> &'static Path {
     DIR.get_or_init(|| {
         let root = workspace_root();
         let target = root.join("target").join("fixtures");
-        // The skewed plugin is a workspace of its own (it needs a second
-        // package named oodtool-sdk); both build into the same folder.
+        // The odd builds are a workspace of their own (a second package named
+        // oodtool-sdk, a panic = "abort" profile); both build into one folder.
         for manifest in [
             "tests/fixtures/Cargo.toml",
             "tests/fixtures/skewed/Cargo.toml",

@@ -307,3 +307,18 @@ fn a_plugin_whose_boundary_types_have_another_layout_is_refused_with_the_layout_
     assert!(reason.len() < 400, "{} bytes: {reason}", reason.len());
     assert!(reg.get("knn").is_ok(), "the run goes on with the others");
 }
+
+#[test]
+fn a_plugin_built_with_panic_abort_is_refused_before_it_is_called() {
+    let dir = plugin_folder();
+    fs::copy(
+        fixture_lib("abort_plugin"),
+        dir.path().join("libabort_plugin.so"),
+    )
+    .unwrap();
+    let reason = rejection(&only(dir.path(), false), "libabort_plugin.so");
+    assert!(
+        reason.contains("panic = \"abort\"") && reason.contains("unwind"),
+        "{reason}"
+    );
+}
