@@ -26,6 +26,7 @@ pub mod filter;
 pub mod fit;
 pub mod metrics;
 pub mod npz;
+mod npz_guard;
 pub mod output;
 pub mod permissions;
 pub mod perturb;

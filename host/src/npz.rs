@@ -41,6 +41,7 @@ pub struct Npz {
     path: PathBuf,
     reader: NpzReader<File>,
     names: Vec<String>,
+    headers: crate::npz_guard::Sizes,
 }
 
 fn describe(e: &ReadNpzError) -> String {
@@ -71,6 +72,7 @@ impl Npz {
             path: path.to_owned(),
             reader,
             names,
+            headers: crate::npz_guard::Sizes::read(path),
         })
     }
 
@@ -91,6 +93,7 @@ impl Npz {
         if !self.has(key) {
             return Ok(None);
         }
+        self.guard(key)?;
         let bytes = self
             .reader
             .by_name::<ndarray::OwnedRepr<u8>, Ix1>(key)
@@ -113,7 +116,16 @@ impl Npz {
             .collect()
     }
 
+    /// Refuses an entry whose header declares more data than it holds,
+    /// before ndarray-npy allocates what the header declares.
+    fn guard(&self, key: &str) -> Result<()> {
+        self.headers
+            .check(key)
+            .map_err(|problem| Error::input(&self.path, format!("key `{key}`: {problem}")))
+    }
+
     fn require(&self, key: &str) -> Result<()> {
+        self.guard(key)?;
         if self.has(key) {
             Ok(())
         } else {

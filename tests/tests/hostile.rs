@@ -620,3 +620,67 @@ fn a_graph_that_loads_but_cannot_run_is_bad_input_naming_the_graph() {
     refused(&o, "fixed batch", &["encoder.onnx"]);
     assert!(!d.join("z.npz").exists());
 }
+
+/// A `.npy` entry whose header declares `shape` of f32 over `data` bytes.
+fn npy(shape: &str, data: usize) -> Vec<u8> {
+    npy_of("<f4", shape, data)
+}
+
+fn npy_of(descr: &str, shape: &str, data: usize) -> Vec<u8> {
+    let text = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({shape}), }}\n");
+    let mut b = b"\x93NUMPY\x01\x00".to_vec();
+    b.extend((text.len() as u16).to_le_bytes());
+    b.extend(text.as_bytes());
+    b.extend(vec![0u8; data]);
+    b
+}
+
+#[test]
+fn an_npz_header_that_declares_more_than_its_entry_holds_is_refused_before_allocation() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let linear = model_fixture("linear").to_str().unwrap().to_owned();
+    for compression in [
+        zip::CompressionMethod::Stored,
+        zip::CompressionMethod::Deflated,
+    ] {
+        let file = fs::File::create(d.join("bomb.npz")).unwrap();
+        let mut z = zip::ZipWriter::new(file);
+        let opts = zip::write::SimpleFileOptions::default().compression_method(compression);
+        for (name, bytes) in [
+            ("z.npy", npy("100000000000, 4", 64)),
+            // The linear fixture's observation key, for encode.
+            ("obs.npy", npy("100000000000, 6", 64)),
+            ("u.npy", npy("2, 2", 16)),
+            ("episode.npy", npy_of("<i8", "2,", 16)),
+            ("z_pred.npy", npy("2, 4", 32)),
+        ] {
+            z.start_file(name, opts).unwrap();
+            z.write_all(&bytes).unwrap();
+        }
+        z.finish().unwrap();
+        for args in [
+            vec![
+                "fit",
+                "--surrogate",
+                "knn",
+                "--train",
+                "bomb.npz",
+                "--out",
+                "det",
+            ],
+            vec![
+                "encode", "--model", &linear, "--obs", "bomb.npz", "--out", "e.npz",
+            ],
+        ] {
+            let o = oodtool(d, &args);
+            refused(
+                &o,
+                &format!("{compression:?} {args:?}"),
+                &["bomb.npz", "holds 64"],
+            );
+        }
+        assert!(!d.join("det").exists());
+    }
+}
