@@ -684,3 +684,40 @@ fn an_npz_header_that_declares_more_than_its_entry_holds_is_refused_before_alloc
         assert!(!d.join("det").exists());
     }
 }
+
+#[test]
+fn the_fuzzers_plugin_state_crashes_are_clean_state_errors() {
+    let corpus = oodtool_tests::workspace_root().join("tests/fuzz/corpus");
+    let dir = oodtool_tests::plugin_lib("oodtool_ensemble");
+    let registry = oodtool_tests::registry_in(&[dir.parent().unwrap()]);
+    for (plugin, config) in [
+        (
+            "ensemble",
+            r#"{"width": 16, "depth": 1, "epochs": 2, "members": 2, "threads": 1}"#,
+        ),
+        (
+            "fm",
+            r#"{"width": 16, "depth": 1, "epochs": 2, "threads": 1}"#,
+        ),
+    ] {
+        let lib = registry.get(plugin).unwrap();
+        let folder = corpus.join(format!("state_{plugin}"));
+        for e in fs::read_dir(&folder).unwrap() {
+            let path = e.unwrap().path();
+            let bytes = fs::read(&path).unwrap();
+            let mut inst = lib.create(config).unwrap();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            match inst.load(&bytes) {
+                Ok(()) => assert!(!name.starts_with("crash-"), "{plugin} {name} loaded"),
+                Err(e) => {
+                    assert_eq!(
+                        e.kind,
+                        oodtool_sdk::ErrorKind::State,
+                        "{plugin} {name}: {e}"
+                    );
+                    assert!(inst.panicked().is_none(), "{plugin} {name} panicked");
+                }
+            }
+        }
+    }
+}

@@ -42,7 +42,18 @@ pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
         .collect::<Result<Vec<_>, _>>()
         .map_err(bad)?;
     let stats: [Vec<f32>; 4] = stats.try_into().expect("four vectors");
-    if !r.finished() || stats[0].len() != din || stats[2].len() != dz {
+    // Every size the scorer will index by must agree, so that a state that
+    // loads can be scored (each member maps din inputs to a mean and a
+    // log-variance of dz each).
+    let consistent = stats[0].len() == din
+        && stats[1].len() == din
+        && stats[2].len() == dz
+        && stats[3].len() == dz
+        && !members.is_empty()
+        && members
+            .iter()
+            .all(|mlp| mlp.layers[0].n_in == din && Some(mlp.n_out()) == dz.checked_mul(2));
+    if !r.finished() || !consistent {
         return Err(bad("trailing or inconsistent data"));
     }
     Ok(Fitted::new(din, dz, stats, members))

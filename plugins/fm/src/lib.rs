@@ -306,7 +306,16 @@ impl Surrogate for FlowMatching {
             r.vec().map_err(bad)?,
         );
         let field = r.mlp().map_err(bad)?;
-        if !r.finished() || c_mean.len() != dz + du || y_mean.len() != dz {
+        // Every size the scorer will index by must agree, so that a state
+        // that loads can be scored (the vector field takes [y, s, c]).
+        let consistent = dz.checked_add(du).is_some_and(|c| {
+            c_mean.len() == c
+                && c_std.len() == c
+                && field.layers[0].n_in == c.saturating_add(dz).saturating_add(1)
+        }) && y_mean.len() == dz
+            && y_std.len() == dz
+            && field.n_out() == dz;
+        if !r.finished() || !consistent {
             return Err(bad("trailing or inconsistent data"));
         }
         self.fitted = Some(Fitted::new(dz, du, [c_mean, c_std, y_mean, y_std], field));

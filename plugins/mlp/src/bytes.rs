@@ -60,10 +60,18 @@ impl Reader<'_> {
         for _ in 0..n_layers {
             let (n_in, n_out) = (self.u64()?, self.u64()?);
             let (w, b) = (self.vec()?, self.vec()?);
-            if w.len() != n_in * n_out || b.len() != n_out {
+            if n_in.checked_mul(n_out) != Some(w.len()) || b.len() != n_out {
                 return Err("a layer of inconsistent size");
             }
+            if layers.last().is_some_and(|p: &Layer| p.n_out != n_in) {
+                return Err(
+                    "layers that do not chain (one's outputs are not the next one's inputs)",
+                );
+            }
             layers.push(Layer { n_in, n_out, w, b });
+        }
+        if layers.is_empty() {
+            return Err("a network with no layers");
         }
         Ok(Mlp { layers })
     }
