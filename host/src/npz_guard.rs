@@ -12,9 +12,9 @@ use std::path::Path;
 
 use oodtool_sdk::limits;
 
-/// The declared data size of each entry, by key (the entry name without
-/// `.npy`), in bytes after its header; `None` for an entry whose header
-/// cannot be read (ndarray-npy then reports it).
+/// The verdict on each entry's header, by key (the entry name without
+/// `.npy`): `Err` for an entry that declares more than it holds, or that
+/// cannot be read at all.
 pub struct Sizes(HashMap<String, Result<(), String>>);
 
 /// Bytes per element of a NumPy type descriptor such as `<f4` or `|u1`.
@@ -48,6 +48,12 @@ fn check_entry(head: &[u8], entry_size: u64) -> Result<(), String> {
         ),
         _ => return Ok(()),
     };
+    // ndarray-npy allocates the header length before it reads the header.
+    if start + header_len > entry_size {
+        return Err(format!(
+            "its header length ({header_len} bytes) reaches past the entry's {entry_size} bytes (truncated or corrupt)"
+        ));
+    }
     let end = (start + header_len).min(head.len() as u64) as usize;
     let Ok(header) = std::str::from_utf8(&head[start as usize..end]) else {
         return Ok(());
@@ -103,10 +109,12 @@ impl Sizes {
             };
             let size = entry.size();
             let mut head = Vec::with_capacity(4096);
-            if entry.take(4096).read_to_end(&mut head).is_err() {
-                continue;
-            }
-            out.insert(key, check_entry(&head, size));
+            let checked = match entry.take(4096).read_to_end(&mut head) {
+                Ok(_) => check_entry(&head, size),
+                // A small entry is read whole, so its checksum is checked.
+                Err(e) => Err(format!("the entry cannot be read: {e}")),
+            };
+            out.insert(key, checked);
         }
         Sizes(out)
     }
@@ -147,6 +155,12 @@ mod tests {
             .contains("overflows"));
         let scalar = npy("", "<i8", 8);
         assert_eq!(check_entry(&scalar, scalar.len() as u64), Ok(()));
+        // A version-2 header length read over a version-1 header: 662 MB.
+        let mut v2 = npy("2, 4", "<f4", 32);
+        v2[6] = 2;
+        assert!(check_entry(&v2, v2.len() as u64)
+            .unwrap_err()
+            .contains("header length"));
         assert_eq!(element_bytes("|u1"), Some(1));
         assert_eq!(element_bytes("<f8"), Some(8));
     }
