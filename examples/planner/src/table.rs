@@ -60,23 +60,25 @@ pub struct TableArgs {
     pub detector: Option<PathBuf>,
 }
 
+/// `<variant>_seed<S>` split into (variant, S); `None` for seed 0's names.
+fn seed_suffix(model: &str) -> Option<(&str, &str)> {
+    model
+        .rsplit_once("_seed")
+        .filter(|(_, seed)| !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()))
+}
+
 /// The vanilla model a model is compared with: `vanilla` for seed 0's
 /// names, `vanilla_seed<S>` for `<variant>_seed<S>`.
 fn twin(model: &str) -> String {
-    match model.rsplit_once("_seed") {
-        Some((_, seed)) if !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()) => {
-            format!("vanilla_seed{seed}")
-        }
-        _ => "vanilla".into(),
-    }
+    seed_suffix(model).map_or_else(
+        || "vanilla".into(),
+        |(_, seed)| format!("vanilla_seed{seed}"),
+    )
 }
 
 /// The variant without its seed suffix (the paper's rows are by variant).
 fn variant(model: &str) -> &str {
-    match model.rsplit_once("_seed") {
-        Some((v, seed)) if !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()) => v,
-        _ => model,
-    }
+    seed_suffix(model).map_or(model, |(v, _)| v)
 }
 
 /// "A beats B" when the paired interval of the difference lies above 0.

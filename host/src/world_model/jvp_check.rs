@@ -18,6 +18,7 @@
 use serde::Serialize;
 
 use super::manifest::PartKind;
+use super::sensitivity::finite_difference;
 use super::Bundle;
 use crate::progress::Report;
 use crate::{Error, Result, TransitionSet};
@@ -96,8 +97,8 @@ fn tangent_errors(jvp: &[f32], fd: &[f32], dz: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Central differences (one-sided, second order, at a bound) of the FD
-/// outputs along e_j with step `h` (absolute), for the rows of z/u.
+/// The finite-difference tangent along e_j with step `h` (absolute), for
+/// the rows of z/u, on the FD outputs.
 fn fd_tangent(
     bundle: &mut Bundle,
     cat: &[bool],
@@ -106,35 +107,14 @@ fn fd_tangent(
     j: usize,
     h: f32,
 ) -> Result<Vec<f32>> {
-    let c = bundle.manifest.control.clone();
-    let (dz, du) = (bundle.dz(), c.dim);
+    let du = bundle.du();
     let n = u.len() / du;
-    let at = |s: f32| -> Vec<f32> {
-        let mut v = u.to_vec();
-        for i in 0..n {
-            v[i * du + j] += s;
-        }
-        v
-    };
-    let f_plus = fd_outputs(bundle, cat, z, &at(h))?;
-    let f_minus = fd_outputs(bundle, cat, z, &at(-h))?;
-    let f0 = fd_outputs(bundle, cat, z, u)?;
-    let up = fd_outputs(bundle, cat, z, &at(2.0 * h))?;
-    let down = fd_outputs(bundle, cat, z, &at(-2.0 * h))?;
-    let mut out = vec![0.0f32; n * dz];
-    for i in 0..n {
-        let x = u[i * du + j];
-        let (hi_ok, lo_ok) = (x + h <= c.high[j], x - h >= c.low[j]);
-        for d in 0..dz {
-            let k = i * dz + d;
-            out[k] = match (hi_ok, lo_ok) {
-                (true, true) | (false, false) => (f_plus[k] - f_minus[k]) / (2.0 * h),
-                (true, false) => (-3.0 * f0[k] + 4.0 * f_plus[k] - up[k]) / (2.0 * h),
-                (false, true) => (3.0 * f0[k] - 4.0 * f_minus[k] + down[k]) / (2.0 * h),
-            };
-        }
-    }
-    Ok(out)
+    let e: Vec<f32> = (0..n * du)
+        .map(|i| if i % du == j { 1.0 } else { 0.0 })
+        .collect();
+    finite_difference(bundle, n, z, u, &e, h, &mut |b, _, z, u| {
+        fd_outputs(b, cat, z, u)
+    })
 }
 
 /// Runs both checks on every sample of `set`. Returns the report and, per

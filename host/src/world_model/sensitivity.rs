@@ -229,20 +229,13 @@ impl Samples {
 
 const BATCH: usize = 1024;
 
-/// F(z, u) in the outputs derivatives are taken on: the JVP graph's primal
-/// outputs when there is one (for a categorical part, the probabilities
-/// rather than the one-hot mode), the dynamics graph's otherwise.
-fn differentiable(bundle: &mut Bundle, n: usize, z: &[f32], u: &[f32]) -> Result<Vec<f32>> {
-    let zeros = vec![0.0f32; u.len()];
-    match bundle.jvp(n, z, u, &zeros)? {
-        Some((f, _)) => Ok(f),
-        None => bundle.predict(n, z, u),
-    }
-}
+/// The outputs finite differences are taken on, for `n` rows of (z, u).
+pub(super) type Outputs<'f> =
+    dyn FnMut(&mut Bundle, usize, &[f32], &[f32]) -> Result<Vec<f32>> + 'f;
 
-/// The directional derivative J_u F v for a batch, by JVP graph or finite
-/// differences. The step is relative to the control range; at a bound the
-/// difference is one-sided (second order) and stays inside the bounds.
+/// The directional derivative J_u F v for a batch, by JVP graph or, for a
+/// bundle without one, finite differences of the dynamics (a step of 1e-3
+/// of the control range).
 fn directional(
     bundle: &mut Bundle,
     use_jvp: bool,
@@ -256,17 +249,34 @@ fn directional(
             return Ok(t);
         }
     }
-    let c = bundle.manifest.control.clone();
-    let du = c.dim;
+    let c = &bundle.manifest.control;
     let h = 1e-3
-        * (0..du)
+        * (0..c.dim)
             .map(|j| f64::from(c.high[j] - c.low[j]))
             .sum::<f64>()
-        / du as f64;
-    let h = h as f32;
+        / c.dim as f64;
+    finite_difference(bundle, n, z, u, v, h as f32, &mut |b, n, z, u| {
+        b.predict(n, z, u)
+    })
+}
+
+/// Central differences of `f` along v with step `h`; a row where one side
+/// would leave the control bounds takes the one-sided second-order
+/// difference on the other side, so it stays inside them.
+pub(super) fn finite_difference(
+    bundle: &mut Bundle,
+    n: usize,
+    z: &[f32],
+    u: &[f32],
+    v: &[f32],
+    h: f32,
+    f: &mut Outputs<'_>,
+) -> Result<Vec<f32>> {
+    let c = bundle.manifest.control.clone();
+    let du = c.dim;
     let shifted = |s: f32| -> Vec<f32> { u.iter().zip(v).map(|(a, b)| a + s * b).collect() };
-    let f_plus = differentiable(bundle, n, z, &shifted(h))?;
-    let f_minus = differentiable(bundle, n, z, &shifted(-h))?;
+    let f_plus = f(bundle, n, z, &shifted(h))?;
+    let f_minus = f(bundle, n, z, &shifted(-h))?;
     let dz = bundle.dz();
     let mut out = vec![0.0f32; n * dz];
     let outside = |i: usize, s: f32| {
@@ -305,9 +315,9 @@ fn directional(
                 .collect()
         };
         let m = idx.len();
-        let f0 = differentiable(bundle, m, &zs, &us)?;
-        let f1 = differentiable(bundle, m, &zs, &step(1.0))?;
-        let f2 = differentiable(bundle, m, &zs, &step(2.0))?;
+        let f0 = f(bundle, m, &zs, &us)?;
+        let f1 = f(bundle, m, &zs, &step(1.0))?;
+        let f2 = f(bundle, m, &zs, &step(2.0))?;
         for (r, (i, s)) in one_sided.iter().enumerate() {
             for d in 0..dz {
                 let k = r * dz + d;
