@@ -54,6 +54,7 @@ fixtures: deps
 	$(CARGO) build --locked --manifest-path tests/fixtures/Cargo.toml --target-dir target/fixtures
 	$(CARGO) build --locked --manifest-path tests/fixtures/skewed/Cargo.toml --target-dir target/fixtures
 	$(CARGO) build --locked --manifest-path tests/fixtures/abort/Cargo.toml --target-dir target/fixtures
+	$(CARGO) build --locked --manifest-path tests/fixtures/without-layout/Cargo.toml --target-dir target/fixtures
 
 # The main job, from committed bundles: Dubins demonstrations, encoded by the
 # sensitivity-regularized lam10_zu4 model, a flow-matching detector fitted

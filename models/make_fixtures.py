@@ -14,7 +14,14 @@
           fixed at 3, which loads but cannot run on other batch sizes;
 - rssm:   a small DreamerV3-style recurrent model: GRU core, categorical
           stochastic latent with unimix and a one-hot mode, deter and stoch as
-          separate tensors, with observe, imagine and JVP graphs.
+          separate tensors, with observe, imagine and JVP graphs;
+- curved: z' = A z + RMSNorm(W u) B, DreamerV3's Linear-then-RMSNorm action
+          embedding, sharply curved near u = 0, with controls near 0: finite
+          differences at the default step disagree with the right JVP, and
+          agree at half the step (`obs.npz` only);
+- rssm_sparse: the same with 8 groups of 16 classes and a peaked prior, so
+          that most one-hot dimensions never change over its observations
+          (`obs.npz` only: 120 episodes of 20 steps).
 
 Each bundle gets `reference.npz`: an observation set (obs, u, episode, and a
 pass-through `group`) and the latents, predictions and control Jacobians JAX
@@ -220,50 +227,66 @@ def fixed_batch():
 DETER, GROUPS, CLASSES, UNIMIX = 16, 4, 4, 0.01
 
 
-def rssm():
-    k = jax.random.split(jax.random.PRNGKey(2), 6)
-    gin = GROUPS * CLASSES + DU
-    gru_x = dense(k[0], gin, 3 * DETER)
-    gru_h = dense(k[1], DETER, 3 * DETER)
-    post1, post2 = dense(k[2], DETER + OBS, 32), dense(k[3], 32, GROUPS * CLASSES, 3.0)
-    prior1, prior2 = dense(k[4], DETER, 32), dense(k[5], 32, GROUPS * CLASSES, 3.0)
+def rssm_functions(key, deter, groups, classes, obs_dim=OBS, du=DU, hidden=32, peak=0.0, unimix=UNIMIX):
+    """A DreamerV3-style RSSM with random weights: GRU core, categorical stochastic latent with unimix and a one-hot
+    mode. Returns (observe, imagine, imagine_diff) as `export_recurrent_bundle` takes them.
+
+    `peak` > 0 biases the logits of class c of every group by -peak * c / (classes - 1), so that the first classes
+    win nearly always and the last almost never: a model in which most one-hot dimensions are constant over its
+    observations, as in a trained DreamerV3 latent.
+    """
+    k = jax.random.split(key, 6)
+    gin = groups * classes + du
+    gru_x = dense(k[0], gin, 3 * deter)
+    gru_h = dense(k[1], deter, 3 * deter)
+    post1, post2 = dense(k[2], deter + obs_dim, hidden), dense(k[3], hidden, groups * classes, 3.0)
+    prior1, prior2 = dense(k[4], deter, hidden), dense(k[5], hidden, groups * classes, 3.0)
+    bias = jnp.tile(-peak * jnp.arange(classes, dtype=jnp.float32) / max(classes - 1, 1), groups)
 
     def gru(h, x):
         gx = x @ gru_x[0] + gru_x[1]
         gh = h @ gru_h[0] + gru_h[1]
-        r = jax.nn.sigmoid(gx[:, :DETER] + gh[:, :DETER])
-        zt = jax.nn.sigmoid(gx[:, DETER:2 * DETER] + gh[:, DETER:2 * DETER])
-        n = jnp.tanh(gx[:, 2 * DETER:] + r * gh[:, 2 * DETER:])
+        r = jax.nn.sigmoid(gx[:, :deter] + gh[:, :deter])
+        zt = jax.nn.sigmoid(gx[:, deter:2 * deter] + gh[:, deter:2 * deter])
+        n = jnp.tanh(gx[:, 2 * deter:] + r * gh[:, 2 * deter:])
         return (1.0 - zt) * n + zt * h
 
     def probs(logits):
-        p = jax.nn.softmax(logits.reshape(-1, GROUPS, CLASSES), axis=-1)
-        return (1.0 - UNIMIX) * p + UNIMIX / CLASSES
+        if peak > 0:
+            logits = logits + bias
+        p = jax.nn.softmax(logits.reshape(-1, groups, classes), axis=-1)
+        return (1.0 - unimix) * p + unimix / classes
 
     def mode(p):
         # jax2onnx has no JVP rule for argmax; the mode is only exported
         # forward, and the JVP graph is taken on the probabilities.
-        return jax.nn.one_hot(jnp.argmax(p, axis=-1), CLASSES, dtype=jnp.float32)
+        return jax.nn.one_hot(jnp.argmax(p, axis=-1), classes, dtype=jnp.float32)
 
-    def step(deter, stoch, u):
-        return gru(deter, jnp.concatenate([stoch.reshape(-1, GROUPS * CLASSES), u], axis=-1))
+    def step(d, stoch, u):
+        return gru(d, jnp.concatenate([stoch.reshape(-1, groups * classes), u], axis=-1))
 
-    def prior(deter):
-        return probs(jnp.tanh(deter @ prior1[0] + prior1[1]) @ prior2[0] + prior2[1])
+    def prior(d):
+        return probs(jnp.tanh(d @ prior1[0] + prior1[1]) @ prior2[0] + prior2[1])
 
     def observe(deter_prev, stoch_prev, u_prev, obs):
-        deter = step(deter_prev, stoch_prev, u_prev)
-        p = probs(jnp.tanh(jnp.concatenate([deter, obs], axis=-1) @ post1[0] + post1[1]) @ post2[0] + post2[1])
-        return deter, mode(p), p
+        d = step(deter_prev, stoch_prev, u_prev)
+        p = probs(jnp.tanh(jnp.concatenate([d, obs], axis=-1) @ post1[0] + post1[1]) @ post2[0] + post2[1])
+        return d, mode(p), p
 
-    def imagine(deter, stoch, u):
-        d = step(deter, stoch, u)
+    def imagine(d, stoch, u):
+        d = step(d, stoch, u)
         p = prior(d)
         return d, mode(p), p
 
-    def imagine_diff(deter, stoch, u):
-        d = step(deter, stoch, u)
+    def imagine_diff(d, stoch, u):
+        d = step(d, stoch, u)
         return d, prior(d)
+
+    return observe, imagine, imagine_diff
+
+
+def rssm():
+    observe, imagine, imagine_diff = rssm_functions(jax.random.PRNGKey(2), DETER, GROUPS, CLASSES)
 
     out = os.path.join(OUT, "rssm")
     export_recurrent_bundle(out, observe=observe, imagine=imagine, imagine_diff=imagine_diff, obs_shape=(OBS,),
@@ -299,6 +322,45 @@ def rssm():
              episode=ep[idx], jac_norm2=(jac ** 2).sum(axis=(1, 2)).astype(np.float32))
 
 
+def curved():
+    """z' = A z + RMSNorm(W u) B: DreamerV3's action embedding (a Linear, then RMSNorm), sharply curved near u = 0.
+
+    With eps 3e-3 and controls within +-0.02, central differences at `--check-jvp`'s default step (2e-3) disagree
+    with the exact JVP beyond the default tolerance 1e-3 on about half of the samples (up to 1.4e-3), and agree
+    within 4e-4 at half that step (in float64): false alarms that the step halving clears. At 4x the step, the disagreement holds
+    at half of it too.
+    """
+    k = jax.random.split(jax.random.PRNGKey(7), 4)
+    dz, width, eps = 4, 4, 3e-3
+    w = jax.random.normal(k[0], (OBS, dz), jnp.float32) * 0.5
+    a = jax.random.normal(k[1], (dz, dz), jnp.float32) * 0.3
+    emb = jax.random.normal(k[2], (DU, width), jnp.float32)
+    b = jax.random.normal(k[3], (width, dz), jnp.float32) * 0.5
+
+    def enc(obs):
+        return obs @ w
+
+    def dyn(z, u):
+        x = u @ emb
+        return z @ a + (x / jnp.sqrt(jnp.mean(x * x, axis=-1, keepdims=True) + eps)) @ b
+
+    out = os.path.join(OUT, "curved")
+    export_markov_bundle(out, encoder=enc, dynamics=dyn, obs_shape=(OBS,), dz=dz, du=DU, u_low=[-1, -1], u_high=[1, 1])
+    obs_set = observations(8)
+    obs_set["u"] = (obs_set["u"] * 0.02).astype(np.float32)
+    np.savez(os.path.join(out, "obs.npz"), **obs_set)
+
+
+def rssm_sparse():
+    """8 groups of 16 classes under a peaked prior: most classes are never active in its observations."""
+    groups, classes = 8, 16
+    observe, imagine, imagine_diff = rssm_functions(jax.random.PRNGKey(5), DETER, groups, classes, peak=6.0)
+    out = os.path.join(OUT, "rssm_sparse")
+    export_recurrent_bundle(out, observe=observe, imagine=imagine, imagine_diff=imagine_diff, obs_shape=(OBS,),
+                            deter=DETER, stoch=(groups, classes), du=DU, u_low=[-1, -1], u_high=[1, 1])
+    np.savez(os.path.join(out, "obs.npz"), **observations(6, episodes=120, steps=20))
+
+
 if __name__ == "__main__":
     linear()
     noisy()
@@ -308,4 +370,6 @@ if __name__ == "__main__":
     mirrored()
     fixed_batch()
     rssm()
+    rssm_sparse()
+    curved()
     print("wrote", ", ".join(sorted(os.listdir(OUT))), "under", OUT)

@@ -25,6 +25,8 @@ pub struct TransitionSet {
     pub sample: Option<Vec<i64>>,
     /// The bundle that encoded the set, where the file records it.
     pub bundle_sha256: Option<String>,
+    /// The latent's layout, where the file records it (`encode` does).
+    pub layout: Option<oodtool_sdk::LatentLayout>,
 }
 
 impl TransitionSet {
@@ -76,6 +78,31 @@ impl TransitionSet {
         let label = optional(&mut npz, "label")?;
         let sample = optional(&mut npz, "sample")?;
         let bundle_sha256 = npz.meta(crate::npz::BUNDLE_SHA256)?;
+        let layout = match npz.meta(crate::npz::LATENT_LAYOUT)? {
+            None => None,
+            Some(text) => {
+                let layout = oodtool_sdk::LatentLayout::from_json(&text).map_err(|e| {
+                    Error::input(
+                        path,
+                        format!(
+                            "`{}` is not a latent layout: {e}",
+                            crate::npz::LATENT_LAYOUT
+                        ),
+                    )
+                })?;
+                if layout.dz() != dz {
+                    return Err(Error::input(
+                        path,
+                        format!(
+                            "`{}` describes {} latent columns, but `z` has {dz}",
+                            crate::npz::LATENT_LAYOUT,
+                            layout.dz()
+                        ),
+                    ));
+                }
+                Some(layout)
+            }
+        };
         let flat =
             |a: ndarray::Array2<f32>| a.as_standard_layout().iter().copied().collect::<Vec<f32>>();
         Ok(TransitionSet {
@@ -90,7 +117,15 @@ impl TransitionSet {
             label,
             sample,
             bundle_sha256,
+            layout,
         })
+    }
+
+    /// The recorded layout, or one continuous part for a file without one.
+    pub fn layout_or_continuous(&self) -> oodtool_sdk::LatentLayout {
+        self.layout
+            .clone()
+            .unwrap_or_else(|| oodtool_sdk::LatentLayout::continuous(self.dz))
     }
 
     pub fn view(&self) -> Transitions<'_> {

@@ -154,10 +154,22 @@ pub struct Meta {
     /// [`crate::rowhash`]); absent in detectors fitted before they were kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_rows_sha256: Option<String>,
+    /// The latent's layout as the training data recorded it; absent for
+    /// data without one (all continuous) and in detectors fitted before
+    /// layouts were kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latent_layout: Option<oodtool_sdk::LatentLayout>,
     pub calibration: Option<CalibrationRecord>,
 }
 
 impl Meta {
+    /// The layout the detector was fitted on (all continuous where none was recorded).
+    pub fn layout(&self) -> oodtool_sdk::LatentLayout {
+        self.latent_layout
+            .clone()
+            .unwrap_or_else(|| oodtool_sdk::LatentLayout::continuous(self.dz))
+    }
+
     fn validate(&self) -> std::result::Result<(), String> {
         if self.dz == 0 || self.du == 0 {
             return Err(format!(
@@ -172,6 +184,17 @@ impl Meta {
             .is_none()
         {
             return Err(format!("dz = {} and du = {} overflow", self.dz, self.du));
+        }
+        if let Some(l) = &self.latent_layout {
+            oodtool_sdk::LatentLayout::new(l.parts.clone())
+                .map_err(|e| format!("latent_layout: {e}"))?;
+            if l.dz() != self.dz {
+                return Err(format!(
+                    "latent_layout describes {} columns, but dz is {}",
+                    l.dz(),
+                    self.dz
+                ));
+            }
         }
         match &self.calibration {
             Some(c) => c.validate().map_err(|e| format!("calibration: {e}")),
@@ -367,13 +390,15 @@ impl Detector {
         }
         let config =
             serde_json::to_string(&meta.config).map_err(|e| Error::Internal(e.to_string()))?;
-        let mut instance = lib.create(&config).map_err(|e| match e.kind {
-            oodtool_sdk::ErrorKind::Config => Error::input(
-                meta_path(dir),
-                format!("plugin `{name}` refuses the config recorded here: {e}"),
-            ),
-            _ => Error::plugin(name, e),
-        })?;
+        let mut instance =
+            lib.create_with_layout(&config, &meta.layout())
+                .map_err(|e| match e.kind {
+                    oodtool_sdk::ErrorKind::Config => Error::input(
+                        meta_path(dir),
+                        format!("plugin `{name}` refuses the config recorded here: {e}"),
+                    ),
+                    _ => Error::plugin(name, e),
+                })?;
         instance.load(&state).map_err(|e| match e.kind {
             oodtool_sdk::ErrorKind::State | oodtool_sdk::ErrorKind::Data => Error::input(
                 &state_path,

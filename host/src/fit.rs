@@ -74,8 +74,7 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
     let name = lib.info().name.clone();
     // Fail on the config before reading a large file.
     let config_json = serde_json::Value::Object(req.config.clone()).to_string();
-    let mut instance = lib
-        .create(&config_json)
+    lib.create(&config_json)
         .map_err(|e| Error::plugin(&name, e))?;
     let staged = StagedDir::new(&req.out, req.force)?;
 
@@ -83,6 +82,10 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
     report.stage("reading training data", 0);
     let train = loader.load(&req.train, report)?;
     train.require_finite()?;
+    let layout = train.layout_or_continuous();
+    let mut instance = lib
+        .create_with_layout(&config_json, &layout)
+        .map_err(|e| Error::plugin(&name, e))?;
     let rows = crate::rowhash::to_bytes(&crate::rowhash::fingerprints(&train.view()));
     report.finish();
 
@@ -119,6 +122,7 @@ pub fn fit(req: &FitRequest, registry: &Registry, report: &dyn Report) -> Result
         state_sha256: sha256_bytes(&state),
         state_bytes: state.len(),
         train_rows_sha256: Some(sha256_bytes(&rows)),
+        latent_layout: train.layout.clone(),
         calibration: None,
     };
     crate::fileio::write_atomic(&staged.path().join(crate::rowhash::FILE), |w| {

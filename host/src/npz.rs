@@ -13,6 +13,7 @@
 //! | key | written by | value |
 //! |---|---|---|
 //! | `meta.bundle_sha256` | `encode` | sha256 of the world-model bundle that made `z` and `z_pred` |
+//! | `meta.latent_layout` | `encode` | the latent's parts as JSON (`oodtool_sdk::LatentLayout`): which columns are continuous and which the one-hot classes of categorical variables |
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -26,6 +27,8 @@ use crate::{Error, Result};
 pub const META_PREFIX: &str = "meta.";
 /// The bundle that encoded a latent file.
 pub const BUNDLE_SHA256: &str = "meta.bundle_sha256";
+/// The layout of a latent file's `z` and `z_pred` columns.
+pub const LATENT_LAYOUT: &str = "meta.latent_layout";
 
 /// True for a metadata key (see the module docs).
 pub fn is_meta(key: &str) -> bool {

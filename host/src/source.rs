@@ -54,6 +54,7 @@ impl Loader {
             label,
             sample: None,
             bundle_sha256: Some(bundle.sha256.clone()),
+            layout: Some(bundle.layout()?),
         })
     }
 
@@ -71,6 +72,22 @@ impl Loader {
 /// elsewhere than `oodtool encode`) is let through with the warning
 /// returned: nothing shows which world model made its latents.
 pub fn check_data(meta: &Meta, dir: &Path, set: &TransitionSet) -> Result<Option<String>> {
+    let (fitted, given) = (meta.layout(), set.layout_or_continuous());
+    if !fitted.same_structure(&given) {
+        return Err(Error::input(
+            &set.path,
+            format!(
+                "its latent layout ({given}{}) is not the one {} was fitted on ({fitted}): \
+                 encode the data with the detector's bundle, or refit the detector",
+                if set.layout.is_none() {
+                    ": none recorded, so all continuous"
+                } else {
+                    ""
+                },
+                dir.display()
+            ),
+        ));
+    }
     match (&meta.model_sha256, &set.bundle_sha256) {
         (Some(fitted), Some(encoded)) if fitted != encoded => Err(Error::input(
             &set.path,

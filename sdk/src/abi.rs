@@ -1,11 +1,17 @@
 //! The types that cross the plugin boundary. This is the only module in the
 //! workspace that names `abi_stable`, so the ABI layer stays replaceable.
 //!
-//! Compatibility rules: the root module [`PluginMod`] is a prefix type, so
-//! functions are appended after the last prefix field without breaking
-//! plugins built today; the surrogate trait object's vtable is a prefix type
-//! too. Error kinds travel as a `u8` so that a kind added later reads as
-//! `Other` in an older host.
+//! Compatibility rules: the root module [`PluginMod`] is a prefix type, and
+//! so is the surrogate trait object's vtable; but abi_stable 0.11's layout
+//! check refuses a library whose prefix type has fewer fields than the
+//! host's (abi_stable_crates issue 118), so appending a function would lock
+//! out every plugin built before it. New capabilities therefore travel
+//! inside what the ABI already carries, gated by the SDK version the plugin
+//! reports: the latent layout (SDK 0.1.1) rides in the config JSON under
+//! [`LAYOUT_KEY`], which the SDK's glue takes out before the plugin parses
+//! its config, and which the host sends only to plugins built against 0.1.1
+//! or later. Error kinds travel as a `u8` so that a kind added later reads
+//! as `Other` in an older host.
 
 // abi_stable's `sabi_trait` expansion places impls inside a const block.
 #![allow(non_local_definitions)]
@@ -31,6 +37,13 @@ pub mod __private {
 /// keeps it equal to `abi_stable::library::ROOT_MODULE_LOADER_NAME`.
 #[doc(hidden)]
 pub const ROOT_SYMBOL: &str = "_1as_0lib_1header_0root_bmodule_bloader";
+
+/// The config key under which the host hands a plugin the latent's layout
+/// (JSON of [`crate::LatentLayout`]); no plugin config may use it.
+pub const LAYOUT_KEY: &str = "oodtool.latent_layout";
+
+/// The first SDK version whose glue takes [`LAYOUT_KEY`] out of the config.
+pub const LAYOUT_SINCE: (u64, u64, u64) = (0, 1, 1);
 
 #[repr(C)]
 #[derive(StableAbi, Debug, Clone)]

@@ -191,10 +191,40 @@ extern "C" fn info_for<T: Surrogate>() -> RResult<PluginInfoFfi, ErrorFfi> {
     })
 }
 
+/// The latent's layout, taken out of the config where the host put it
+/// under [`crate::abi::LAYOUT_KEY`]; the rest is the plugin's own config.
+#[cfg(not(feature = "without-layout"))]
+fn split_layout(config_json: &str) -> Result<(String, Option<crate::LatentLayout>), PluginError> {
+    let key = crate::abi::LAYOUT_KEY;
+    if !config_json.contains(key) {
+        return Ok((config_json.to_owned(), None));
+    }
+    let mut value: serde_json::Value = serde_json::from_str(config_json)
+        .map_err(|e| PluginError::config("(config)", format!("not JSON: {e}")))?;
+    let layout = match value.as_object_mut().and_then(|o| o.remove(key)) {
+        None => None,
+        Some(l) => Some(
+            crate::LatentLayout::from_json(&l.to_string())
+                .map_err(|e| PluginError::data(format!("latent layout: {e}")))?,
+        ),
+    };
+    Ok((value.to_string(), layout))
+}
+
+/// The SDK before latent layouts passes the config through whole.
+#[cfg(feature = "without-layout")]
+fn split_layout(config_json: &str) -> Result<(String, Option<crate::LatentLayout>), PluginError> {
+    Ok((config_json.to_owned(), None))
+}
+
 extern "C" fn create_for<T: Surrogate>(config_json: RStr<'_>) -> RResult<SurrogateBox, ErrorFfi> {
     guarded("create", || {
-        let config: T::Config = parse_config(config_json.as_str())?;
-        let surrogate = T::new(config)?;
+        let (config_json, layout) = split_layout(config_json.as_str())?;
+        let config: T::Config = parse_config(&config_json)?;
+        let mut surrogate = T::new(config)?;
+        if let Some(layout) = layout {
+            surrogate.use_layout(&layout)?;
+        }
         Ok(SurrogateFfi_TO::from_value(Exported(surrogate), TD_Opaque))
     })
 }

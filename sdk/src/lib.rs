@@ -47,6 +47,7 @@ pub mod abi;
 mod config;
 mod error;
 mod export;
+mod layout;
 mod library;
 pub mod limits;
 mod progress;
@@ -56,6 +57,7 @@ mod transitions;
 
 pub use config::{parse_config, ConfigKey};
 pub use error::{ErrorKind, PluginError};
+pub use layout::{LatentLayout, LatentPart, PartKind};
 pub use library::{LoadError, PluginLibrary, SurrogateInstance};
 pub use progress::{FitContext, NoProgress, ProgressSink};
 pub use surrogate::{PluginInfo, Surrogate};

@@ -14,7 +14,9 @@ use crate::abi::{
     PluginInfoFfi, PluginModRef, ProgressFfi, ProgressFfi_TO, SurrogateBox, TransitionsFfi,
 };
 use crate::export::from_ffi;
-use crate::{ConfigKey, ErrorKind, PluginError, PluginInfo, ProgressSink, Transitions};
+use crate::{
+    ConfigKey, ErrorKind, LatentLayout, PluginError, PluginInfo, ProgressSink, Transitions,
+};
 
 /// Why a file could not be loaded as a plugin.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -203,13 +205,61 @@ impl PluginLibrary {
 
     /// A new, unfitted instance; `config_json` is a JSON object (or empty for defaults).
     pub fn create(&self, config_json: &str) -> Result<SurrogateInstance, PluginError> {
-        match (self.module.create())(RStr::from_str(config_json)) {
-            RResult::ROk(inner) => Ok(SurrogateInstance {
-                inner,
-                panicked: std::sync::OnceLock::new(),
-            }),
-            RResult::RErr(e) => Err(from_ffi(e)),
+        instance((self.module.create())(RStr::from_str(config_json)))
+    }
+
+    /// Whether the plugin takes the latent's layout: built against
+    /// oodtool-sdk 0.1.1 or later (an older plugin's config parser would
+    /// refuse the key it travels under).
+    pub fn supports_layout(&self) -> bool {
+        let mut parts = self
+            .sdk_version
+            .split(['.', '-', '+'])
+            .map(|p| p.parse::<u64>());
+        match (parts.next(), parts.next(), parts.next()) {
+            (Some(Ok(a)), Some(Ok(b)), Some(Ok(c))) => (a, b, c) >= crate::abi::LAYOUT_SINCE,
+            _ => false,
         }
+    }
+
+    /// [`create`](Self::create), with the latent's layout handed to the
+    /// instance before anything else. A plugin that predates layouts (see
+    /// [`supports_layout`](Self::supports_layout)) is created without it and
+    /// sees every column as continuous, as it always has.
+    pub fn create_with_layout(
+        &self,
+        config_json: &str,
+        layout: &LatentLayout,
+    ) -> Result<SurrogateInstance, PluginError> {
+        if !self.supports_layout() {
+            return self.create(config_json);
+        }
+        let text = if config_json.trim().is_empty() {
+            "{}"
+        } else {
+            config_json
+        };
+        let mut value: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| PluginError::config("(config)", format!("not JSON: {e}")))?;
+        let Some(object) = value.as_object_mut() else {
+            return self.create(config_json);
+        };
+        let layout = serde_json::to_value(layout)
+            .map_err(|e| PluginError::new(ErrorKind::Other, format!("latent layout: {e}")))?;
+        object.insert(crate::abi::LAYOUT_KEY.to_owned(), layout);
+        self.create(&value.to_string())
+    }
+}
+
+fn instance(
+    r: RResult<SurrogateBox, crate::abi::ErrorFfi>,
+) -> Result<SurrogateInstance, PluginError> {
+    match r {
+        RResult::ROk(inner) => Ok(SurrogateInstance {
+            inner,
+            panicked: std::sync::OnceLock::new(),
+        }),
+        RResult::RErr(e) => Err(from_ffi(e)),
     }
 }
 

@@ -1,6 +1,6 @@
 use serde::{de::DeserializeOwned, Serialize};
 
-use crate::{ConfigKey, FitContext, PluginError, Transitions};
+use crate::{ConfigKey, FitContext, LatentLayout, PluginError, Transitions};
 
 /// What a plugin says about itself.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -26,6 +26,16 @@ pub trait Surrogate: Sized + Send + 'static {
 
     /// Validates the config (a `PluginError::config` names the bad key).
     fn new(config: Self::Config) -> Result<Self, PluginError>;
+
+    /// The latent's layout (which columns are the classes of categorical
+    /// variables), called once after `new` and before `fit` or `load` when
+    /// the host knows it. A plugin that ignores it, as the default does,
+    /// treats every column as continuous; the host calls it with the layout
+    /// recorded at fit time when it restores a detector.
+    fn use_layout(&mut self, layout: &LatentLayout) -> Result<(), PluginError> {
+        let _ = layout;
+        Ok(())
+    }
 
     /// The config in force, defaults filled in; the host stores it in the detector.
     fn config(&self) -> &Self::Config;

@@ -59,6 +59,7 @@ pub fn fixtures_dir() -> &'static Path {
         for manifest in [
             "tests/fixtures/Cargo.toml",
             "tests/fixtures/skewed/Cargo.toml",
+            "tests/fixtures/without-layout/Cargo.toml",
         ] {
             let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
                 .args(["build", "--quiet", "--manifest-path"])

@@ -5,7 +5,7 @@ use std::fs;
 use std::path::Path;
 use std::process::Output;
 
-use oodtool_tests::{model_fixture, oodtool, stderr, stdout, Set};
+use oodtool_tests::{model_fixture, oodtool, stderr, stdout, workspace_root, Set};
 
 fn ok(d: &Path, args: &[&str]) -> String {
     let o = oodtool(d, args);
@@ -720,4 +720,99 @@ fn the_fuzzers_plugin_state_crashes_are_clean_state_errors() {
             }
         }
     }
+}
+
+#[test]
+fn a_graph_with_nan_weights_is_refused_when_the_bundle_opens() {
+    use onnx_protobuf::{Message, ModelProto};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let src = workspace_root().join("models/fixtures/linear");
+    let bundle = d.join("poisoned");
+    fs::create_dir(&bundle).unwrap();
+    for e in fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        fs::copy(e.path(), bundle.join(e.file_name())).unwrap();
+    }
+    let path = bundle.join("dynamics.onnx");
+    let mut m = ModelProto::parse_from_bytes(&fs::read(&path).unwrap()).unwrap();
+    let t = m
+        .graph
+        .as_mut()
+        .unwrap()
+        .initializer
+        .iter_mut()
+        .find(|t| t.data_type == 1 && (!t.raw_data.is_empty() || !t.float_data.is_empty()))
+        .expect("a float initializer");
+    if t.raw_data.is_empty() {
+        t.float_data[0] = f32::NAN;
+    } else {
+        t.raw_data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    }
+    let name = t.name.clone();
+    fs::write(&path, m.write_to_bytes().unwrap()).unwrap();
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            bundle.to_str().unwrap(),
+            "--obs",
+            src.join("obs.npz").to_str().unwrap(),
+            "--out",
+            "z.npz",
+        ],
+    );
+    refused(&o, "NaN weights", &["dynamics.onnx", &name, "NaN"]);
+    assert!(!d.join("z.npz").exists());
+}
+
+#[test]
+fn step_halving_clears_the_false_alarms_of_a_sharply_curved_action_embedding() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let m = workspace_root().join("models/fixtures/curved");
+    let (model, obs) = (m.to_str().unwrap(), m.join("obs.npz"));
+    ok(
+        d,
+        &[
+            "encode",
+            "--model",
+            model,
+            "--obs",
+            obs.to_str().unwrap(),
+            "--out",
+            "z.npz",
+        ],
+    );
+    let check = |extra: &[&str]| {
+        let mut args = vec![
+            "sensitivity",
+            "--model",
+            model,
+            "--data",
+            "z.npz",
+            "--check-jvp",
+        ];
+        args.extend_from_slice(extra);
+        oodtool(d, &args)
+    };
+    // At the default step most samples disagree, and every one agrees at half of it.
+    let o = check(&[]);
+    assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
+    let text = stdout(&o);
+    let before = &text[..text
+        .find(" cleared by halving")
+        .unwrap_or_else(|| panic!("{text}"))];
+    let cleared: usize = before.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(cleared > 40, "{text}");
+    assert!(text.contains("0 of 168 samples disagree"), "{text}");
+    // At 4x the step the finite differences are wrong at half of it too: exit 3.
+    let o = check(&["--fd-step", "0.004"]);
+    assert_eq!(o.status.code(), Some(3), "{}{}", stdout(&o), stderr(&o));
+    assert!(
+        stderr(&o).contains("0 of them have controls outside the bundle's bounds"),
+        "{}",
+        stderr(&o)
+    );
 }

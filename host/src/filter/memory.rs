@@ -104,8 +104,9 @@ impl Filter {
                 .map_err(|e| Error::Usage(format!("the plugin config is not JSON: {e}")))?
         };
         apply_threads(&mut config, library, options.threads.surrogate);
+        let layout = bundle.layout()?;
         let mut instance = library
-            .create(&config.to_string())
+            .create_with_layout(&config.to_string(), &layout)
             .map_err(|e| Error::plugin(&name, e))?;
         instance
             .fit(&spec.train, spec.seed, &mut NoProgress)

@@ -115,6 +115,17 @@ impl Filter {
             &bundle.sha256,
             &bundle_dir.display().to_string(),
         )?;
+        let layout = bundle.layout()?;
+        if !meta.layout().same_structure(&layout) {
+            return Err(Error::input(
+                &meta_path,
+                format!(
+                    "fitted on latents of layout {}, but {} has layout {layout}",
+                    meta.layout(),
+                    bundle_dir.display()
+                ),
+            ));
+        }
         if meta.model_sha256.is_none() && !options.allow_unbound_detector {
             return Err(Error::Usage(format!(
                 "{} records no world-model hash (it was fitted on latent files that record none), so nothing shows it belongs to {}; \

@@ -67,6 +67,21 @@ fn session(dir: &Path, file: &str, opts: BundleOptions) -> Result<Session> {
             "missing: the bundle manifest names this ONNX file but it does not exist",
         ));
     }
+    let bytes = std::fs::read(&path)
+        .map_err(|e| Error::input(&path, format!("cannot read this graph: {e}")))?;
+    match oodtool_onnx::weights::first_nonfinite(&bytes) {
+        Ok(Some((name, count))) => {
+            return Err(Error::input(
+                &path,
+                format!(
+                "weight `{name}` holds {count} NaN or infinite values: the graph would answer NaN \
+                     for every input; re-export the model"
+            ),
+            ))
+        }
+        Ok(None) => {}
+        Err(e) => return Err(Error::input(&path, e)),
+    }
     let env = environment()?;
     let builder = Session::builder(env).map_err(|e| Error::Runtime(e.to_string()))?;
     // No pool left spinning between a planner's control steps.
@@ -381,6 +396,13 @@ impl Bundle {
 
     pub fn dz(&self) -> usize {
         self.manifest.dz()
+    }
+
+    /// The latent's layout, as the manifest declares it (checked at open).
+    pub fn layout(&self) -> crate::Result<oodtool_sdk::LatentLayout> {
+        self.manifest
+            .layout()
+            .map_err(|e| crate::Error::Internal(format!("a checked manifest's layout: {e}")))
     }
 
     pub fn du(&self) -> usize {

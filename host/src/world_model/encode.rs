@@ -383,9 +383,13 @@ pub fn encode_file(
     extra.extend(
         npz.meta_entries()?
             .into_iter()
-            .filter(|(k, _)| k != npz::BUNDLE_SHA256),
+            .filter(|(k, _)| k != npz::BUNDLE_SHA256 && k != npz::LATENT_LAYOUT),
     );
     let bundle_sha256 = npz::meta_text(&bundle.sha256);
+    let layout = bundle.layout()?;
+    let layout = npz::meta_text(
+        &serde_json::to_string(&layout).map_err(|e| crate::Error::Internal(e.to_string()))?,
+    );
     crate::fileio::write_atomic_file(out, |file| {
         let e = |e: ndarray_npy::WriteNpzError| std::io::Error::other(e.to_string());
         let mut w = NpzWriter::new(file);
@@ -407,6 +411,7 @@ pub fn encode_file(
             a.write(&mut w, key).map_err(e)?;
         }
         w.add_array(npz::BUNDLE_SHA256, &bundle_sha256).map_err(e)?;
+        w.add_array(npz::LATENT_LAYOUT, &layout).map_err(e)?;
         w.finish().map_err(e)?;
         Ok(())
     })?;

@@ -299,6 +299,7 @@ impl Manifest {
                 ));
             }
         }
+        self.layout()?;
         check_parts("dynamics.latent_inputs", &self.dynamics.latent_inputs)?;
         check_parts("dynamics.latent_outputs", &self.dynamics.latent_outputs)?;
         for (p, prior) in &self.dynamics.prior {
@@ -323,6 +324,43 @@ impl Manifest {
 
     pub fn dz(&self) -> usize {
         self.latent.iter().map(LatentPart::size).sum()
+    }
+
+    /// The latent's layout as plugins see it: a categorical part of shape
+    /// [groups, classes] (or [classes], one group) is that many one-hot
+    /// columns, group-major.
+    pub fn layout(&self) -> std::result::Result<oodtool_sdk::LatentLayout, String> {
+        use oodtool_sdk::{LatentLayout, LatentPart as Part, PartKind as Kind};
+        let mut offset = 0;
+        let mut parts = Vec::with_capacity(self.latent.len());
+        for p in &self.latent {
+            let width = p.size();
+            let kind = match (p.kind, p.shape.as_slice()) {
+                (PartKind::Continuous, _) => Kind::Continuous,
+                (PartKind::Categorical, [classes]) => Kind::Categorical {
+                    groups: 1,
+                    classes: *classes,
+                },
+                (PartKind::Categorical, [groups, classes]) => Kind::Categorical {
+                    groups: *groups,
+                    classes: *classes,
+                },
+                (PartKind::Categorical, shape) => {
+                    return Err(format!(
+                        "categorical latent part `{}` has shape {shape:?}; it must be [groups, classes] or [classes]",
+                        p.name
+                    ))
+                }
+            };
+            parts.push(Part {
+                name: p.name.clone(),
+                offset,
+                width,
+                kind,
+            });
+            offset += width;
+        }
+        LatentLayout::new(parts).map_err(|e| format!("`latent`: {e}"))
     }
 
     /// Files in manifest order: encoder, dynamics, jvp.

@@ -28,6 +28,8 @@ pub struct EnsembleConfig {
     pub eps: f64,
     /// Scoring threads (rows of a batch split between them); 0 = one per core.
     pub threads: usize,
+    /// How the classes of categorical latent parts enter the networks.
+    pub categorical: oodtool_mlp::Categorical,
 }
 
 impl Default for EnsembleConfig {
@@ -46,6 +48,7 @@ impl Default for EnsembleConfig {
             log_score: false,
             eps: 1e-12,
             threads: 0,
+            categorical: oodtool_mlp::Categorical::Raw,
         }
     }
 }
@@ -148,6 +151,12 @@ impl EnsembleConfig {
                 "integer",
                 "0",
                 "scoring threads, the batch split by rows (0: one per core)",
+            ),
+            ConfigKey::new(
+                "categorical",
+                "\"raw\" | \"standardize\"",
+                "\"raw\"",
+                "classes of categorical latent parts: as they are (0 to 1), or standardized like continuous columns",
             ),
         ]
     }

@@ -4,6 +4,14 @@
 //! Jensen-Renyi divergence of order 2 between the members' predictions
 //! (`jrd`), in closed form.
 //!
+//! Inputs and targets enter the members as `oodtool_mlp::columns` describes
+//! (categorical classes raw by default, columns constant in training held
+//! at 0, every value clamped). A query whose (z, u) differs from a column
+//! constant in training scores `novelty` higher than the divergence alone:
+//! the spread of the training rows' scores, kept in the state. The
+//! divergence is computed in f64 from member outputs clamped to finite
+//! ranges (|mean| <= 1e12, log-variance <= 50), so no finite query gives NaN.
+//!
 //! Training uses candle (autodiff, AdamW) on the CPU. Scoring runs all
 //! members as one ONNX graph on ONNX Runtime, then the divergence with the
 //! batch split by rows over `threads` threads.
@@ -14,14 +22,18 @@ pub mod jrd;
 mod state;
 pub mod train;
 
-use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
+use oodtool_sdk::{
+    export_plugin, FitContext, LatentLayout, PluginError, PluginInfo, Surrogate, Transitions,
+};
 use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
 
 pub use config::EnsembleConfig;
-use oodtool_mlp::{moments, standardize, Mlp};
+use oodtool_mlp::{novelty_amount, Columns, Mlp};
 
 pub struct Ensemble {
     config: EnsembleConfig,
+    /// Per column of z: a class of a categorical part.
+    categorical: Vec<bool>,
     fitted: Option<Fitted>,
 }
 
@@ -36,10 +48,11 @@ pub(crate) struct Scratch {
 pub(crate) struct Fitted {
     pub din: usize,
     pub dz: usize,
-    pub x_mean: Vec<f32>,
-    pub x_std: Vec<f32>,
-    pub y_mean: Vec<f32>,
-    pub y_std: Vec<f32>,
+    /// How (z, u) and z_pred enter the members.
+    pub x_cols: Columns,
+    pub y_cols: Columns,
+    /// Added to the score of a query that differs from a column constant in training.
+    pub novelty: f32,
     pub members: Vec<Mlp>,
     /// Standardized query features, the members' outputs [M, n, 2 dz], and
     /// one scratch per scoring thread.
@@ -52,16 +65,20 @@ pub(crate) struct Fitted {
 }
 
 impl Fitted {
-    /// `stats` are the means and deviations of (z, u) and of z_pred.
-    pub fn new(din: usize, dz: usize, stats: [Vec<f32>; 4], members: Vec<Mlp>) -> Fitted {
-        let [x_mean, x_std, y_mean, y_std] = stats;
+    pub fn new(
+        din: usize,
+        dz: usize,
+        cols: [Columns; 2],
+        novelty: f32,
+        members: Vec<Mlp>,
+    ) -> Fitted {
+        let [x_cols, y_cols] = cols;
         Fitted {
             din,
             dz,
-            x_mean,
-            x_std,
-            y_mean,
-            y_std,
+            x_cols,
+            y_cols,
+            novelty,
             members,
             x: Vec::new(),
             outs: Vec::new(),
@@ -70,6 +87,15 @@ impl Fitted {
         }
     }
 }
+
+/// The largest member mean and log-variance the divergence takes: beyond
+/// them the members disagree beyond any threshold anyway, and f64 stays
+/// finite (e^50 squared, and 1e24, are far inside its range).
+const MEAN_LIMIT: f32 = 1e12;
+const LOG_VAR_LIMIT: f32 = 50.0;
+
+/// Training rows scored at fit for the novelty amount.
+const NOVELTY_ROWS: usize = 2048;
 
 /// Batches smaller than this are scored on the calling thread alone: a
 /// thread costs more to start than it would save.
@@ -101,16 +127,53 @@ fn score_rows(
         s.raw_log_var.clear();
         for k in 0..m {
             let row = &values[(k * n + i) * 2 * dz..(k * n + i + 1) * 2 * dz];
-            s.mean.extend_from_slice(&row[..dz]);
-            s.raw_log_var.extend_from_slice(&row[dz..]);
+            // NaN.clamp stays NaN: a member output that is not a number
+            // reads as the largest disagreement instead.
+            let finite = |v: f32, limit: f32| {
+                if v.is_nan() {
+                    limit
+                } else {
+                    v.clamp(-limit, limit)
+                }
+            };
+            s.mean
+                .extend(row[..dz].iter().map(|&v| finite(v, MEAN_LIMIT)));
+            s.raw_log_var
+                .extend(row[dz..].iter().map(|&v| finite(v, LOG_VAR_LIMIT)));
         }
         let d = jrd::jrd_floored_with(&mut s.jrd, &s.mean, &s.raw_log_var, cfg.min_log_var, m, dz);
-        *slot = if cfg.log_score {
-            d.max(cfg.eps).ln() as f32
+        let score = if cfg.log_score {
+            d.max(cfg.eps).ln()
         } else {
-            d as f32
+            d
+        };
+        *slot = if score.is_nan() {
+            f32::MAX
+        } else {
+            score.clamp(-f64::from(f32::MAX), f64::from(f32::MAX)) as f32
         };
     }
+}
+
+/// The scores of standardized rows `x` on the CPU, with the plain forward
+/// pass: what the members' graph and `score_rows` compute, for the training
+/// rows at fit.
+fn divergences_cpu(f: &Fitted, x: &[f32], cfg: &EnsembleConfig) -> Vec<f32> {
+    let (n, dz, m) = (x.len() / f.din, f.dz, f.members.len());
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let mut values = Vec::with_capacity(m * n * 2 * dz);
+    for member in &f.members {
+        values.extend_from_slice(member.forward(x, n, &mut a, &mut b));
+    }
+    let mut out = vec![0.0; n];
+    let o = Outputs {
+        values: &values,
+        n,
+        m,
+        dz,
+    };
+    score_rows(o, cfg, 0, &mut Scratch::default(), &mut out);
+    out
 }
 
 fn features(t: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
@@ -136,12 +199,18 @@ impl Surrogate for Ensemble {
         config.validate()?;
         Ok(Ensemble {
             config,
+            categorical: Vec::new(),
             fitted: None,
         })
     }
 
     fn config(&self) -> &EnsembleConfig {
         &self.config
+    }
+
+    fn use_layout(&mut self, layout: &LatentLayout) -> Result<(), PluginError> {
+        self.categorical = layout.categorical_columns();
+        Ok(())
     }
 
     fn fit(
@@ -160,11 +229,11 @@ impl Surrogate for Ensemble {
         for i in 0..n {
             features(train, i, &mut x);
         }
-        let (x_mean, x_std) = moments(&x, din);
-        let (y_mean, y_std) = moments(train.z_pred(), dz);
-        standardize(&mut x, &x_mean, &x_std);
+        let x_cols = Columns::fit(&x, din, &self.categorical, cfg.categorical);
+        let y_cols = Columns::fit(train.z_pred(), dz, &self.categorical, cfg.categorical);
+        x_cols.standardize(&mut x);
         let mut y = train.z_pred().to_vec();
-        standardize(&mut y, &y_mean, &y_std);
+        y_cols.standardize(&mut y);
         let data = train::Data { x, y, din, dz };
 
         let mut rng = StdRng::seed_from_u64(ctx.seed());
@@ -208,12 +277,19 @@ impl Surrogate for Ensemble {
             )?);
         }
         ctx.progress(total, total, "trained");
-        self.fitted = Some(Fitted::new(
-            din,
-            dz,
-            [x_mean, x_std, y_mean, y_std],
-            members,
-        ));
+        let mut fitted = Fitted::new(din, dz, [x_cols, y_cols], 0.0, members);
+        let rows: Vec<usize> = if n <= NOVELTY_ROWS {
+            (0..n).collect()
+        } else {
+            rand::seq::index::sample(&mut rng, n, NOVELTY_ROWS).into_vec()
+        };
+        let xs: Vec<f32> = rows
+            .iter()
+            .flat_map(|&i| data.x[i * din..(i + 1) * din].iter().copied())
+            .collect();
+        let scores = divergences_cpu(&fitted, &xs, &cfg);
+        fitted.novelty = novelty_amount(&scores);
+        self.fitted = Some(fitted);
         Ok(())
     }
 
@@ -237,7 +313,7 @@ impl Surrogate for Ensemble {
         for i in 0..n {
             features(queries, i, &mut f.x);
         }
-        standardize(&mut f.x, &f.x_mean, &f.x_std);
+        f.x_cols.standardize(&mut f.x);
         if f.runner.is_none() {
             f.runner = Some(graph::MembersRunner::new(&f.members, 1)?);
         }
@@ -268,6 +344,12 @@ impl Surrogate for Ensemble {
                 score_rows(outs, &cfg, 0, s, o);
             }
         });
+        for (i, slot) in out.iter_mut().enumerate() {
+            let z = queries.z_row(i);
+            if f.x_cols.novel(z) || f.x_cols.novel_tail(z.len(), queries.u_row(i)) {
+                *slot += f.novelty;
+            }
+        }
         Ok(())
     }
 

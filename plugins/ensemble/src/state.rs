@@ -2,20 +2,24 @@
 //! little-endian numbers after a magic tag.
 
 use oodtool_mlp::bytes::{Reader, Writer};
+use oodtool_mlp::Columns;
 use oodtool_sdk::PluginError;
 
 use crate::Fitted;
 
-const MAGIC: &[u8; 8] = b"OODENS01";
+/// The state before the novelty amount was kept (read, never written).
+const MAGIC_1: &[u8; 8] = b"OODENS01";
+const MAGIC: &[u8; 8] = b"OODENS02";
 
 pub fn encode(f: &Fitted) -> Vec<u8> {
     let mut w = Writer(MAGIC.to_vec());
     for v in [f.din, f.dz, f.members.len()] {
         w.u64(v);
     }
-    for v in [&f.x_mean, &f.x_std, &f.y_mean, &f.y_std] {
+    for v in [&f.x_cols.mean, &f.x_cols.std, &f.y_cols.mean, &f.y_cols.std] {
         w.vec(v);
     }
+    w.vec(&[f.novelty]);
     for m in &f.members {
         w.mlp(m);
     }
@@ -23,9 +27,14 @@ pub fn encode(f: &Fitted) -> Vec<u8> {
 }
 
 pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
-    let body = bytes
-        .strip_prefix(MAGIC.as_slice())
-        .ok_or_else(|| PluginError::state("not an ensemble state (bad magic)"))?;
+    let (body, with_novelty) = match (
+        bytes.strip_prefix(MAGIC.as_slice()),
+        bytes.strip_prefix(MAGIC_1.as_slice()),
+    ) {
+        (Some(b), _) => (b, true),
+        (None, Some(b)) => (b, false),
+        _ => return Err(PluginError::state("not an ensemble state (bad magic)")),
+    };
     let bad = |e: &str| PluginError::state(format!("ensemble state: {e}"));
     let mut r = Reader(body);
     let (din, dz, m) = (
@@ -37,18 +46,36 @@ pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
     for _ in 0..4 {
         stats.push(r.vec().map_err(bad)?);
     }
+    let novelty = if with_novelty {
+        match r.vec().map_err(bad)?.as_slice() {
+            [v] if v.is_finite() && *v >= 0.0 => *v,
+            _ => {
+                return Err(bad(
+                    "the novelty amount is not one finite, non-negative number",
+                ))
+            }
+        }
+    } else {
+        0.0
+    };
     let members = (0..m)
         .map(|_| r.mlp())
         .collect::<Result<Vec<_>, _>>()
         .map_err(bad)?;
-    let stats: [Vec<f32>; 4] = stats.try_into().expect("four vectors");
+    let [x_mean, x_std, y_mean, y_std]: [Vec<f32>; 4] = stats.try_into().expect("four vectors");
+    let x_cols = Columns {
+        mean: x_mean,
+        std: x_std,
+    };
+    let y_cols = Columns {
+        mean: y_mean,
+        std: y_std,
+    };
     // Every size the scorer will index by must agree, so that a state that
     // loads can be scored (each member maps din inputs to a mean and a
     // log-variance of dz each).
-    let consistent = stats[0].len() == din
-        && stats[1].len() == din
-        && stats[2].len() == dz
-        && stats[3].len() == dz
+    let consistent = x_cols.check(din)
+        && y_cols.check(dz)
         && !members.is_empty()
         && members
             .iter()
@@ -56,5 +83,5 @@ pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
     if !r.finished() || !consistent {
         return Err(bad("trailing or inconsistent data"));
     }
-    Ok(Fitted::new(din, dz, stats, members))
+    Ok(Fitted::new(din, dz, [x_cols, y_cols], novelty, members))
 }

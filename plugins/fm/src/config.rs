@@ -27,6 +27,8 @@ pub struct FmConfig {
     pub patience: usize,
     /// ONNX Runtime threads for the proxy score; 0 = one per physical core.
     pub threads: usize,
+    /// How the classes of categorical latent parts enter the networks.
+    pub categorical: oodtool_mlp::Categorical,
 }
 
 impl Default for FmConfig {
@@ -43,6 +45,7 @@ impl Default for FmConfig {
             holdout: 0.1,
             patience: 8,
             threads: 0,
+            categorical: oodtool_mlp::Categorical::Raw,
         }
     }
 }
@@ -119,6 +122,12 @@ impl FmConfig {
                 "integer",
                 "0",
                 "ONNX Runtime threads for the proxy score (0: one per physical core)",
+            ),
+            ConfigKey::new(
+                "categorical",
+                "\"raw\" | \"standardize\"",
+                "\"raw\"",
+                "classes of categorical latent parts: as they are (0 to 1), or standardized like continuous columns",
             ),
         ]
     }

@@ -8,7 +8,14 @@
 //! log-determinant term, so it ranks like the density only roughly.
 //!
 //! Everything is in standardized units (z_pred, z and u each standardized
-//! on the training set). Training uses candle; the proxy score runs as one
+//! on the training set, as `oodtool_mlp::columns` describes: categorical
+//! classes raw by default, columns constant in training held at 0, every
+//! value clamped). A query whose z or z_pred differs from a column that was
+//! constant in training (a one-hot class never active there) scores
+//! `novelty` higher than the network alone gives it: the spread of the
+//! network's scores over the training rows, kept in the state. So a row
+//! that activates a never-seen class scores exactly that much above the
+//! same row without it. Training uses candle; the proxy score runs as one
 //! ONNX graph on ONNX Runtime, the log-density mode as a plain forward pass
 //! with forward-mode tangents.
 
@@ -17,8 +24,10 @@ mod graph;
 mod train;
 
 use oodtool_mlp::bytes::{Reader, Writer};
-use oodtool_mlp::{moments, standardize, Mlp};
-use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
+use oodtool_mlp::{novelty_amount, Columns, Mlp};
+use oodtool_sdk::{
+    export_plugin, FitContext, LatentLayout, PluginError, PluginInfo, Surrogate, Transitions,
+};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
@@ -26,27 +35,34 @@ pub use config::{FmConfig, Mode};
 
 pub struct FlowMatching {
     config: FmConfig,
+    /// Per column of z: a class of a categorical part.
+    categorical: Vec<bool>,
     fitted: Option<Fitted>,
 }
 
 struct Fitted {
     dz: usize,
     du: usize,
-    /// Standardization of (z, u) and of z_pred.
-    c_mean: Vec<f32>,
-    c_std: Vec<f32>,
-    y_mean: Vec<f32>,
-    y_std: Vec<f32>,
+    /// How (z, u) and z_pred enter the field.
+    c: Columns,
+    y: Columns,
+    /// Added to the score of a query that differs from a column constant in training.
+    novelty: f32,
     field: Mlp,
     bufs: [Vec<f32>; 4],
     input: Vec<f32>,
     /// The proxy graph's session, and its standardized inputs.
     proxy: Option<graph::ProxyRunner>,
-    y: Vec<f32>,
+    y_buf: Vec<f32>,
     cond: Vec<f32>,
 }
 
-const MAGIC: &[u8; 8] = b"OODFM001";
+/// The state before the novelty amount was kept (read, never written).
+const MAGIC_1: &[u8; 8] = b"OODFM001";
+const MAGIC: &[u8; 8] = b"OODFM002";
+
+/// Training rows scored at fit for the novelty amount.
+const NOVELTY_ROWS: usize = 2048;
 
 /// Probe vectors for one query, seeded by its own values so that its score
 /// does not depend on the batch it comes in.
@@ -62,23 +78,51 @@ fn probes_for(row: &[f32], dz: usize, count: usize) -> Vec<f32> {
 }
 
 impl Fitted {
-    /// `stats` are the means and deviations of (z, u) and of z_pred.
-    fn new(dz: usize, du: usize, stats: [Vec<f32>; 4], field: Mlp) -> Fitted {
-        let [c_mean, c_std, y_mean, y_std] = stats;
+    fn new(dz: usize, du: usize, c: Columns, y: Columns, novelty: f32, field: Mlp) -> Fitted {
         Fitted {
             dz,
             du,
-            c_mean,
-            c_std,
-            y_mean,
-            y_std,
+            c,
+            y,
+            novelty,
             field,
             bufs: Default::default(),
             input: Vec::new(),
             proxy: None,
-            y: Vec::new(),
+            y_buf: Vec::new(),
             cond: Vec::new(),
         }
+    }
+
+    /// Query i differs from a column constant in training.
+    fn novel(&self, q: &Transitions<'_>, i: usize) -> bool {
+        let z = q.z_row(i);
+        self.y.novel(q.z_pred_row(i)) || self.c.novel(z) || self.c.novel_tail(z.len(), q.u_row(i))
+    }
+
+    /// The proxy score of standardized rows on the CPU, with the plain
+    /// forward pass: what the graph computes, for the training rows at fit.
+    fn proxy_cpu(&mut self, y: &[f32], cond: &[f32], steps: usize) -> Vec<f32> {
+        let (dz, dc) = (self.dz, self.dz + self.du);
+        let n = y.len() / dz;
+        let h = 1.0 / steps as f32;
+        let mut y = y.to_vec();
+        let [a, b, ..] = &mut self.bufs;
+        for l in 0..steps {
+            self.input.clear();
+            for i in 0..n {
+                self.input.extend_from_slice(&y[i * dz..(i + 1) * dz]);
+                self.input.push(l as f32 * h);
+                self.input.extend_from_slice(&cond[i * dc..(i + 1) * dc]);
+            }
+            let v = self.field.forward(&self.input, n, a, b);
+            for (yk, vk) in y.iter_mut().zip(v) {
+                *yk += h * vk;
+            }
+        }
+        y.chunks(dz)
+            .map(|r| 0.5 * r.iter().map(|v| v * v).sum::<f32>())
+            .collect()
     }
 
     /// Standardized conditioning (z, u) of query i.
@@ -89,7 +133,7 @@ impl Fitted {
                 .iter()
                 .chain(q.u_row(i))
                 .enumerate()
-                .map(|(j, v)| (v - self.c_mean[j]) / self.c_std[j]),
+                .map(|(j, v)| self.c.value(j, *v)),
         );
     }
 
@@ -111,18 +155,18 @@ impl Fitted {
                 cfg.threads,
             )?);
         }
-        self.y.clear();
-        self.y.extend_from_slice(q.z_pred());
-        standardize(&mut self.y, &self.y_mean, &self.y_std);
+        self.y_buf.clear();
+        self.y_buf.extend_from_slice(q.z_pred());
+        self.y.standardize(&mut self.y_buf);
         self.cond.clear();
         self.cond.reserve(n * dc);
         for i in 0..n {
             for (j, v) in q.z_row(i).iter().chain(q.u_row(i)).enumerate() {
-                self.cond.push((v - self.c_mean[j]) / self.c_std[j]);
+                self.cond.push(self.c.value(j, *v));
             }
         }
         let runner = self.proxy.as_mut().expect("started above");
-        runner.run(&self.y, &self.cond, out)
+        runner.run(&self.y_buf, &self.cond, out)
     }
 
     /// The negative log-density of query i: Euler steps with the divergence
@@ -132,7 +176,7 @@ impl Fitted {
         let mut cond = Vec::new();
         self.condition(q, i, &mut cond);
         let mut y = q.z_pred_row(i).to_vec();
-        standardize(&mut y, &self.y_mean, &self.y_std);
+        self.y.standardize(&mut y);
         let exact = cfg.probes >= dz;
         let n_probes = if exact { dz } else { cfg.probes };
         let probes = if exact {
@@ -199,12 +243,18 @@ impl Surrogate for FlowMatching {
         config.validate()?;
         Ok(FlowMatching {
             config,
+            categorical: Vec::new(),
             fitted: None,
         })
     }
 
     fn config(&self) -> &FmConfig {
         &self.config
+    }
+
+    fn use_layout(&mut self, layout: &LatentLayout) -> Result<(), PluginError> {
+        self.categorical = layout.categorical_columns();
+        Ok(())
     }
 
     fn fit(&mut self, t: &Transitions<'_>, ctx: &mut FitContext<'_>) -> Result<(), PluginError> {
@@ -219,11 +269,12 @@ impl Surrogate for FlowMatching {
             c.extend_from_slice(t.z_row(i));
             c.extend_from_slice(t.u_row(i));
         }
-        let (c_mean, c_std) = moments(&c, dz + du);
-        let (y_mean, y_std) = moments(t.z_pred(), dz);
-        standardize(&mut c, &c_mean, &c_std);
+        let mode = self.config.categorical;
+        let c_cols = Columns::fit(&c, dz + du, &self.categorical, mode);
+        let y_cols = Columns::fit(t.z_pred(), dz, &self.categorical, mode);
+        c_cols.standardize(&mut c);
         let mut y = t.z_pred().to_vec();
-        standardize(&mut y, &y_mean, &y_std);
+        y_cols.standardize(&mut y);
         let mut rng = StdRng::seed_from_u64(ctx.seed());
         let mut sizes = vec![2 * dz + 1 + du];
         sizes.extend(std::iter::repeat_n(self.config.width, self.config.depth));
@@ -235,19 +286,29 @@ impl Surrogate for FlowMatching {
             ctx.progress(e as u64 + 1, epochs, "training the vector field");
             ctx.check_cancelled()
         };
-        let field = train::train(
-            init,
-            &train::Data {
-                c,
-                y,
-                dz,
-                dc: dz + du,
-            },
-            &self.config,
-            &mut rng,
-            &mut done,
-        )?;
-        self.fitted = Some(Fitted::new(dz, du, [c_mean, c_std, y_mean, y_std], field));
+        let data = train::Data {
+            c,
+            y,
+            dz,
+            dc: dz + du,
+        };
+        let field = train::train(init, &data, &self.config, &mut rng, &mut done)?;
+        let mut fitted = Fitted::new(dz, du, c_cols, y_cols, 0.0, field);
+        // The novelty amount from up to NOVELTY_ROWS training rows, seeded.
+        let rows: Vec<usize> = if n <= NOVELTY_ROWS {
+            (0..n).collect()
+        } else {
+            rand::seq::index::sample(&mut rng, n, NOVELTY_ROWS).into_vec()
+        };
+        let pick = |v: &[f32], w: usize| -> Vec<f32> {
+            rows.iter()
+                .flat_map(|&i| v[i * w..(i + 1) * w].iter().copied())
+                .collect()
+        };
+        let (ys, cs) = (pick(&data.y, dz), pick(&data.c, dz + du));
+        let scores = fitted.proxy_cpu(&ys, &cs, self.config.steps);
+        fitted.novelty = novelty_amount(&scores);
+        self.fitted = Some(fitted);
         Ok(())
     }
 
@@ -274,6 +335,11 @@ impl Surrogate for FlowMatching {
                 }
             }
         }
+        for (i, slot) in out.iter_mut().enumerate() {
+            if f.novel(queries, i) {
+                *slot += f.novelty;
+            }
+        }
         Ok(())
     }
 
@@ -285,17 +351,23 @@ impl Surrogate for FlowMatching {
         let mut w = Writer(MAGIC.to_vec());
         w.u64(f.dz);
         w.u64(f.du);
-        for v in [&f.c_mean, &f.c_std, &f.y_mean, &f.y_std] {
+        for v in [&f.c.mean, &f.c.std, &f.y.mean, &f.y.std] {
             w.vec(v);
         }
+        w.vec(&[f.novelty]);
         w.mlp(&f.field);
         Ok(w.0)
     }
 
     fn load(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
-        let body = bytes
-            .strip_prefix(MAGIC.as_slice())
-            .ok_or_else(|| PluginError::state("not a flow-matching state (bad magic)"))?;
+        let (body, with_novelty) = match (
+            bytes.strip_prefix(MAGIC.as_slice()),
+            bytes.strip_prefix(MAGIC_1.as_slice()),
+        ) {
+            (Some(b), _) => (b, true),
+            (None, Some(b)) => (b, false),
+            _ => return Err(PluginError::state("not a flow-matching state (bad magic)")),
+        };
         let bad = |e: &str| PluginError::state(format!("flow-matching state: {e}"));
         let mut r = Reader(body);
         let (dz, du) = (r.u64().map_err(bad)?, r.u64().map_err(bad)?);
@@ -305,20 +377,39 @@ impl Surrogate for FlowMatching {
             r.vec().map_err(bad)?,
             r.vec().map_err(bad)?,
         );
+        let novelty = if with_novelty {
+            match r.vec().map_err(bad)?.as_slice() {
+                [v] if v.is_finite() && *v >= 0.0 => *v,
+                _ => {
+                    return Err(bad(
+                        "the novelty amount is not one finite, non-negative number",
+                    ))
+                }
+            }
+        } else {
+            0.0
+        };
         let field = r.mlp().map_err(bad)?;
         // Every size the scorer will index by must agree, so that a state
         // that loads can be scored (the vector field takes [y, s, c]).
-        let consistent = dz.checked_add(du).is_some_and(|c| {
-            c_mean.len() == c
-                && c_std.len() == c
-                && field.layers[0].n_in == c.saturating_add(dz).saturating_add(1)
-        }) && y_mean.len() == dz
-            && y_std.len() == dz
+        let (c, y) = (
+            Columns {
+                mean: c_mean,
+                std: c_std,
+            },
+            Columns {
+                mean: y_mean,
+                std: y_std,
+            },
+        );
+        let consistent = dz.checked_add(du).is_some_and(|w| {
+            c.check(w) && field.layers[0].n_in == w.saturating_add(dz).saturating_add(1)
+        }) && y.check(dz)
             && field.n_out() == dz;
         if !r.finished() || !consistent {
             return Err(bad("trailing or inconsistent data"));
         }
-        self.fitted = Some(Fitted::new(dz, du, [c_mean, c_std, y_mean, y_std], field));
+        self.fitted = Some(Fitted::new(dz, du, c, y, novelty, field));
         Ok(())
     }
 }

@@ -3,34 +3,13 @@
 //! variables, and scored with a plain forward pass.
 
 pub mod bytes;
+pub mod columns;
 mod mlp;
 mod params;
 
+pub use columns::{novelty_amount, Categorical, Columns};
 pub use mlp::{floored, Layer, Mlp};
 pub use params::Params;
-
-/// Per-column mean and standard deviation (floored at 1e-6) of the rows of
-/// `v`, `w` values each: the standardization the surrogates train in.
-pub fn moments(v: &[f32], w: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (v.len() / w) as f64;
-    (0..w)
-        .map(|j| {
-            let col = v.iter().skip(j).step_by(w).map(|x| f64::from(*x));
-            let m = col.clone().sum::<f64>() / n;
-            let var = col.map(|x| (x - m).powi(2)).sum::<f64>() / n;
-            (m as f32, (var.sqrt() as f32).max(1e-6))
-        })
-        .unzip()
-}
-
-/// (v - mean) / std, column by column, in place; `mean` and `std` give the
-/// row width.
-pub fn standardize(v: &mut [f32], mean: &[f32], std: &[f32]) {
-    let w = mean.len();
-    for (i, x) in v.iter_mut().enumerate() {
-        *x = (*x - mean[i % w]) / std[i % w];
-    }
-}
 
 /// Early stopping on a held-out loss.
 #[derive(Debug, Clone)]

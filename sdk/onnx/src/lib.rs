@@ -6,6 +6,7 @@
 
 pub mod graph;
 pub mod runtime;
+pub mod weights;
 
 pub use graph::{Dim, Graph, Value};
 pub use runtime::{environment, session_from_bytes, ORT_ENV, ORT_VERSION};

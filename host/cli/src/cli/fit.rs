@@ -57,7 +57,16 @@ pub fn run(args: FitArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         force: args.force,
         model: args.model.model.clone(),
     };
-    let meta = fit(&req, &plugins.registry(), &Bars::new())?;
+    let registry = plugins.registry();
+    let meta = fit(&req, &registry, &Bars::new())?;
+    let layout = meta.layout();
+    if !layout.is_continuous() && !registry.get(&meta.plugin.name)?.supports_layout() {
+        eprintln!(
+            "warning: plugin `{}` was built against oodtool-sdk {}, before latent layouts: it treats the \
+             categorical parts of this latent ({layout}) as continuous columns",
+            meta.plugin.name, meta.plugin.sdk_version
+        );
+    }
     if args.json {
         let mut v = serde_json::to_value(&meta)?;
         v.as_object_mut().map(|o| o.remove("calibration"));
@@ -73,6 +82,7 @@ pub fn run(args: FitArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         req.out.display()
     );
     println!("config: {}", meta.config);
+    println!("latent layout: {layout}");
     match &meta.model_sha256 {
         Some(h) => {
             println!("world model: sha256 {h} (scoring data encoded by another model is refused)")

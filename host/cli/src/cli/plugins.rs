@@ -6,6 +6,10 @@ use super::PluginArgs;
 
 /// List every plugin found, where it was found, its version, and why a
 /// rejected one was rejected.
+///
+/// A plugin built against oodtool-sdk 0.1.0 predates latent layouts: it
+/// loads and works, but is marked "no latent layout" and treats the classes
+/// of categorical latent parts as continuous columns.
 #[derive(Debug, Args)]
 pub struct PluginsArgs {
     /// Show one plugin's config keys (name, type, default, meaning).
@@ -29,6 +33,7 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
                 .collect();
             return super::print_json(&json!({
                 "name": info.name, "version": info.version, "sdk_version": lib.sdk_version(),
+                "latent_layout": lib.supports_layout(),
                 "summary": info.summary, "config": keys,
             }));
         }
@@ -38,6 +43,9 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
             info.version,
             lib.sdk_version()
         );
+        if !lib.supports_layout() {
+            println!("  built before latent layouts: it sees categorical latent parts as continuous columns");
+        }
         println!("  {}", info.summary);
         println!("\nconfig keys (pass as --config key=value):");
         for k in &info.config_keys {
@@ -60,6 +68,7 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
                         v["name"] = l.info().name.clone().into();
                         v["version"] = l.info().version.clone().into();
                         v["sdk_version"] = l.sdk_version().into();
+                        v["latent_layout"] = l.supports_layout().into();
                     }
                     Status::Rejected(r) => {
                         v["status"] = "rejected".into();
@@ -86,12 +95,17 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     for e in &registry.entries {
         match &e.status {
             Status::Loaded(l) => println!(
-                "{:<12} {:<8} {}  ({}, sdk {})",
+                "{:<12} {:<8} {}  ({}, sdk {}{})",
                 l.info().name,
                 l.info().version,
                 e.path.display(),
                 e.origin.label(),
-                l.sdk_version()
+                l.sdk_version(),
+                if l.supports_layout() {
+                    ""
+                } else {
+                    ", no latent layout: categorical parts are seen as continuous"
+                }
             ),
             Status::Rejected(r) => println!(
                 "{:<12} {:<8} {}\n             {r}",
