@@ -30,7 +30,7 @@ d["u"] = (d["u"] * 3.0).astype(d["u"].dtype)
 np.savez(sys.argv[2], **d)
 PY
 for part in train cal test test_oob; do
-  "$oodtool" encode --model "$bundle" --obs "$out/obs_$part.npz" --out "$out/$part.npz" 2>/dev/null >/dev/null
+  "$oodtool" encode --model "$bundle" --obs "$out/obs_$part.npz" --out "$out/$part.npz" >/dev/null 2>"$out/encode.err" || { cat "$out/encode.err" >&2; exit 1; }
 done
 for s in $surrogates; do
   rm -f "$out/${s}_eval.json"

@@ -40,9 +40,11 @@ lever_args() {
     # vanilla model puts the g at which a kNN score crosses tau at |du| = 0.5
     # on half the high-support rows near 0.5 (the natural response is 0.005);
     # g around it, at lambda 10 and above, support ranked in (z, 4u).
+    det_g0.05) echo "--lam 10 --support zu --u-scale 4 --g 0.05" ;;
     det_g0.15) echo "--lam 10 --support zu --u-scale 4 --g 0.15" ;;
     det_g0.5) echo "--lam 10 --support zu --u-scale 4 --g 0.5" ;;
     det_g1.5) echo "--lam 10 --support zu --u-scale 4 --g 1.5" ;;
+    det_lam30_g0.15) echo "--lam 30 --support zu --u-scale 4 --g 0.15" ;;
     det_lam30_g0.5) echo "--lam 30 --support zu --u-scale 4 --g 0.5" ;;
     det_lam100_g0.5) echo "--lam 100 --support zu --u-scale 4 --g 0.5" ;;
     # The latent's scale: a weaker KL to N(0, I) lets the encoder stretch the
@@ -50,8 +52,10 @@ lever_args() {
     # its own vanilla twin first.
     det_kl0.01) echo "--kl 0.01" ;;
     det_kl0.01_g0.5) echo "--kl 0.01 --lam 10 --support zu --u-scale 4 --g 0.5" ;;
-    # Training longer (twice the steps, warm-up included).
-    det_g0.5_long) echo "--lam 10 --support zu --u-scale 4 --g 0.5 --steps 24000" ;;
+    # Training longer: twice the steps, warm-up included, against a vanilla
+    # twin trained as long.
+    det_long) echo "--steps 24000" ;;
+    det_g0.15_long) echo "--lam 10 --support zu --u-scale 4 --g 0.15 --steps 24000" ;;
     *) echo "unknown lever '$1'" >&2; return 1 ;;
   esac
 }
