@@ -94,7 +94,20 @@ pub fn split_by_episode(
     let n = episode.len();
     let mut arrays = Vec::new();
     for key in npz.names().to_vec() {
-        arrays.push((key.clone(), npz.any(&key)?));
+        let array = npz.any(&key)?;
+        // A per-row array that is not as long as `episode` would be copied
+        // whole into every part: parts that hold rows of the wrong episodes.
+        if !crate::npz::is_meta(&key) && array.rows() != n {
+            return Err(Error::input(
+                data,
+                format!(
+                    "`{key}` has {} rows but `episode` has {n}: every array must have one row per step \
+                     (file-level metadata goes in a `meta.` entry)",
+                    array.rows()
+                ),
+            ));
+        }
+        arrays.push((key, array));
     }
     let mut first_seen: Vec<i64> = Vec::new();
     let mut index_of: HashMap<i64, usize> = HashMap::new();
@@ -142,10 +155,10 @@ pub fn split_by_episode(
             written.push((tmp.clone(), path.clone()));
             let mut writer = NpzWriter::new(file);
             for (key, array) in &arrays {
-                let out: AnyArray = if array.rows() == n && !crate::npz::is_meta(key) {
-                    array.select_rows(&rows)
-                } else {
+                let out: AnyArray = if crate::npz::is_meta(key) {
                     array.clone()
+                } else {
+                    array.select_rows(&rows)
                 };
                 out.write(&mut writer, key)
                     .map_err(|e| Error::Internal(format!("{}: {e}", path.display())))?;

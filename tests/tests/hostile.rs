@@ -816,3 +816,37 @@ fn step_halving_clears_the_false_alarms_of_a_sharply_curved_action_embedding() {
         stderr(&o)
     );
 }
+
+#[test]
+fn split_refuses_per_row_arrays_whose_lengths_disagree() {
+    use ndarray::{Array1, Array2};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let write = |name: &str, episodes: usize| {
+        let mut w = ndarray_npy::NpzWriter::new(fs::File::create(d.join(name)).unwrap());
+        w.add_array("z", &Array2::<f32>::zeros((40, 2))).unwrap();
+        w.add_array("u", &Array2::<f32>::zeros((40, 1))).unwrap();
+        w.add_array("z_pred", &Array2::<f32>::zeros((40, 2)))
+            .unwrap();
+        w.add_array(
+            "episode",
+            &Array1::from_iter((0..episodes as i64).map(|i| i / 4)),
+        )
+        .unwrap();
+        w.add_array("meta.note", &Array1::from(b"file-level".to_vec()))
+            .unwrap();
+        w.finish().unwrap();
+    };
+    // An `episode` of 30 entries beside 40 rows of z.
+    write("short.npz", 30);
+    let o = oodtool(d, &["split", "--data", "short.npz", "--out-prefix", "p"]);
+    refused(
+        &o,
+        "a short episode key",
+        &["short.npz", "`z` has 40 rows but `episode` has 30"],
+    );
+    assert!(!d.join("p_train.npz").exists());
+    // Metadata entries are exempt.
+    write("ok.npz", 40);
+    ok(d, &["split", "--data", "ok.npz", "--out-prefix", "q"]);
+}
