@@ -619,6 +619,33 @@ fn a_graph_that_loads_but_cannot_run_is_bad_input_naming_the_graph() {
     );
     refused(&o, "fixed batch", &["encoder.onnx"]);
     assert!(!d.join("z.npz").exists());
+    // A manifest that declares no observations: the graph's input is named.
+    let src = model_fixture("linear");
+    let noobs = d.join("noobs");
+    fs::create_dir(&noobs).unwrap();
+    for e in fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        fs::copy(e.path(), noobs.join(e.file_name())).unwrap();
+    }
+    let mut m: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(noobs.join("bundle.json")).unwrap()).unwrap();
+    m["observations"] = serde_json::json!([]);
+    m["encoder"]["observation_inputs"] = serde_json::json!({});
+    fs::write(noobs.join("bundle.json"), m.to_string()).unwrap();
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            noobs.to_str().unwrap(),
+            "--obs",
+            src.join("obs.npz").to_str().unwrap(),
+            "--out",
+            "z.npz",
+        ],
+    );
+    refused(&o, "no observation inputs", &["encoder.onnx", "`obs`"]);
+    assert!(!d.join("z.npz").exists());
 }
 
 /// A `.npy` entry whose header declares `shape` of f32 over `data` bytes.
