@@ -198,6 +198,35 @@ fn fm_and_the_ensemble_are_finite_calibrated_and_bounded_on_a_sparse_categorical
             novel.is_finite() && novel > t,
             "{s}: novel row {novel}, tau {t}"
         );
+        // Finite however far out: rows of huge and tiny finite values.
+        let mut wild = one(&test_set, false);
+        let extremes = [3.0e38f32, -3.0e38, 1.0e30, -1.0e-30, 0.0, 7.5];
+        let mut rows = Vec::new();
+        for (k, &v) in extremes.iter().enumerate() {
+            let mut z = wild.z.clone();
+            let mut zp = wild.z_pred.clone();
+            z.iter_mut().for_each(|x| *x = v);
+            zp.iter_mut()
+                .enumerate()
+                .for_each(|(i, x)| *x = extremes[(i + k) % extremes.len()]);
+            rows.push((z, zp));
+        }
+        let n = rows.len();
+        wild.z = ndarray::concatenate(
+            ndarray::Axis(0),
+            &rows.iter().map(|r| r.0.view()).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        wild.z_pred = ndarray::concatenate(
+            ndarray::Axis(0),
+            &rows.iter().map(|r| r.1.view()).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        wild.u = ndarray::Array2::from_elem((n, wild.u.ncols()), 1.0e20);
+        wild.episode = ndarray::Array1::zeros(n);
+        write(&d.join("wild.npz"), &wild);
+        let w = scores(d, s, "wild.npz");
+        assert!(w.iter().all(|v| v.is_finite()), "{s}: {w:?}");
         let rise = novel - plain;
         assert!(
             (rise - spread).abs() <= 0.02 * spread.abs() + 1e-3,
