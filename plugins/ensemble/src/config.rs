@@ -48,7 +48,7 @@ impl Default for EnsembleConfig {
             log_score: false,
             eps: 1e-12,
             threads: 0,
-            categorical: oodtool_mlp::Categorical::Raw,
+            categorical: oodtool_mlp::Categorical::Standardize,
         }
     }
 }
@@ -155,7 +155,7 @@ impl EnsembleConfig {
             ConfigKey::new(
                 "categorical",
                 "\"raw\" | \"standardize\"",
-                "\"raw\"",
+                "\"standardize\"",
                 "classes of categorical latent parts: as they are (0 to 1), or standardized like continuous columns",
             ),
         ]
