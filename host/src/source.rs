@@ -72,8 +72,14 @@ impl Loader {
 /// elsewhere than `oodtool encode`) is let through with the warning
 /// returned: nothing shows which world model made its latents.
 pub fn check_data(meta: &Meta, dir: &Path, set: &TransitionSet) -> Result<Option<String>> {
-    let (fitted, given) = (meta.layout(), set.layout_or_continuous());
-    if !fitted.same_structure(&given) {
+    // A detector that records no layout was fitted with every column taken
+    // as continuous, and scores any data the way it always did.
+    let given = set.layout_or_continuous();
+    if let Some(fitted) = meta
+        .latent_layout
+        .as_ref()
+        .filter(|f| !f.same_structure(&given))
+    {
         return Err(Error::input(
             &set.path,
             format!(

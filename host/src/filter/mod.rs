@@ -116,12 +116,15 @@ impl Filter {
             &bundle_dir.display().to_string(),
         )?;
         let layout = bundle.layout()?;
-        if !meta.layout().same_structure(&layout) {
+        if let Some(fitted) = meta
+            .latent_layout
+            .as_ref()
+            .filter(|f| !f.same_structure(&layout))
+        {
             return Err(Error::input(
                 &meta_path,
                 format!(
-                    "fitted on latents of layout {}, but {} has layout {layout}",
-                    meta.layout(),
+                    "fitted on latents of layout {fitted}, but {} has layout {layout}",
                     bundle_dir.display()
                 ),
             ));
