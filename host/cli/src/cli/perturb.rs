@@ -125,7 +125,15 @@ fn print(report: &PerturbReport, fraction: f64) {
     );
     // The margin a regularizer would need, from the first alpha and the
     // largest size, for every group.
-    if let Some(size) = report.rows.iter().map(|r| r.du).reduce(f32::max) {
+    // Only a kNN score grows by at most the successor's move.
+    let knn = report.plugin == "knn";
+    if let Some(size) = report
+        .rows
+        .iter()
+        .map(|r| r.du)
+        .reduce(f32::max)
+        .filter(|_| knn)
+    {
         for r in report.rows.iter().filter(|r| r.du == size) {
             if let Some(p) = r.predicted.first() {
                 println!(

@@ -29,27 +29,39 @@ use super::{progress::Bars, PluginArgs};
 /// It exits 3 when any sample disagrees beyond --tolerance.
 #[derive(Debug, Args)]
 pub struct SensitivityArgs {
+    /// The world-model bundle whose dynamics are differentiated.
     #[arg(long, value_name = "DIR")]
     pub model: PathBuf,
     /// Latent transitions (.npz with z, u, z_pred), e.g. from `oodtool encode`.
     #[arg(long, value_name = "NPZ")]
     pub data: PathBuf,
+    /// The high-support fraction: the beta share of samples with the
+    /// smallest kNN score.
     #[arg(long, default_value_t = 0.3)]
     pub beta: f64,
+    /// Neighbours of the kNN score that ranks the support.
     #[arg(long, default_value_t = 20)]
     pub k: usize,
+    /// The margin g on ||J_u F||^2 that the report and L_reg compare with.
     #[arg(long, default_value_t = 8.0)]
     pub g: f64,
+    /// Hutchinson probes per sample (with --method hutchinson, or auto when
+    /// Du is large).
     #[arg(long, default_value_t = 5)]
     pub probes: usize,
+    /// How ||J_u F||^2 is taken: exactly over the Du basis vectors, by
+    /// Hutchinson probes, or exactly unless Du exceeds --probes.
     #[arg(long, value_enum, default_value_t = MethodArg::Auto)]
     pub method: MethodArg,
+    /// The space the support is ranked in: z_pred (as the kNN surrogate
+    /// scores), z, or (z, u).
     #[arg(long, value_enum, default_value_t = SpaceArg::ZPred)]
     pub support_space: SpaceArg,
     /// An integer per-sample key of the data (e.g. near/far): report the
     /// high-support set's share of each value.
     #[arg(long, value_name = "KEY")]
     pub group: Option<String>,
+    /// Check the JVP graph against the dynamics graph (exit 3 when it disagrees).
     #[arg(long)]
     pub check_jvp: bool,
     /// The largest relative disagreement --check-jvp accepts, for the
@@ -68,8 +80,10 @@ pub struct SensitivityArgs {
     /// high_support, and fd_norm2 with --check-jvp.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// ONNX Runtime threads for the dynamics and JVP graphs.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// A detector calibrated on this bundle's transitions: estimate how
@@ -285,6 +299,15 @@ fn print_detectability(d: &DetectabilityReport, median_norm: f64) {
             .collect();
         println!("  predicted detection rate     {}", pred.join("  "));
         let m = &a.margin;
+        if d.plugin != "knn" {
+            // The bound behind the margin (a score grows by at most the
+            // successor's move) holds for a kNN score only.
+            println!(
+                "  margin: computed for kNN detectors only; for {} read the deviations above",
+                d.plugin
+            );
+            continue;
+        }
         println!(
             "  margin: for a kNN score to cross tau at |du| = {} on {:.0}% of the {} high-support rows, the successor must move {:.4}: g >= {:.4} (the high-support median ||J_u F||^2 is {:.4}; tau moves when the model is retrained)",
             m.du,
