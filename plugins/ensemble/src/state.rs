@@ -27,14 +27,8 @@ pub fn encode(f: &Fitted) -> Vec<u8> {
 }
 
 pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
-    let (body, with_novelty) = match (
-        bytes.strip_prefix(MAGIC.as_slice()),
-        bytes.strip_prefix(MAGIC_1.as_slice()),
-    ) {
-        (Some(b), _) => (b, true),
-        (None, Some(b)) => (b, false),
-        _ => return Err(PluginError::state("not an ensemble state (bad magic)")),
-    };
+    let (body, with_novelty) = oodtool_mlp::bytes::versioned(bytes, MAGIC, MAGIC_1)
+        .ok_or_else(|| PluginError::state("not an ensemble state (bad magic)"))?;
     let bad = |e: &str| PluginError::state(format!("ensemble state: {e}"));
     let mut r = Reader(body);
     let (din, dz, m) = (
@@ -46,18 +40,7 @@ pub fn decode(bytes: &[u8]) -> Result<Fitted, PluginError> {
     for _ in 0..4 {
         stats.push(r.vec().map_err(bad)?);
     }
-    let novelty = if with_novelty {
-        match r.vec().map_err(bad)?.as_slice() {
-            [v] if v.is_finite() && *v >= 0.0 => *v,
-            _ => {
-                return Err(bad(
-                    "the novelty amount is not one finite, non-negative number",
-                ))
-            }
-        }
-    } else {
-        0.0
-    };
+    let novelty = r.novelty(with_novelty).map_err(bad)?;
     let members = (0..m)
         .map(|_| r.mlp())
         .collect::<Result<Vec<_>, _>>()

@@ -360,14 +360,8 @@ impl Surrogate for FlowMatching {
     }
 
     fn load(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
-        let (body, with_novelty) = match (
-            bytes.strip_prefix(MAGIC.as_slice()),
-            bytes.strip_prefix(MAGIC_1.as_slice()),
-        ) {
-            (Some(b), _) => (b, true),
-            (None, Some(b)) => (b, false),
-            _ => return Err(PluginError::state("not a flow-matching state (bad magic)")),
-        };
+        let (body, with_novelty) = oodtool_mlp::bytes::versioned(bytes, MAGIC, MAGIC_1)
+            .ok_or_else(|| PluginError::state("not a flow-matching state (bad magic)"))?;
         let bad = |e: &str| PluginError::state(format!("flow-matching state: {e}"));
         let mut r = Reader(body);
         let (dz, du) = (r.u64().map_err(bad)?, r.u64().map_err(bad)?);
@@ -377,18 +371,7 @@ impl Surrogate for FlowMatching {
             r.vec().map_err(bad)?,
             r.vec().map_err(bad)?,
         );
-        let novelty = if with_novelty {
-            match r.vec().map_err(bad)?.as_slice() {
-                [v] if v.is_finite() && *v >= 0.0 => *v,
-                _ => {
-                    return Err(bad(
-                        "the novelty amount is not one finite, non-negative number",
-                    ))
-                }
-            }
-        } else {
-            0.0
-        };
+        let novelty = r.novelty(with_novelty).map_err(bad)?;
         let field = r.mlp().map_err(bad)?;
         // Every size the scorer will index by must agree, so that a state
         // that loads can be scored (the vector field takes [y, s, c]).

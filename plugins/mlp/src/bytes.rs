@@ -29,6 +29,19 @@ impl Writer {
     }
 }
 
+/// The body after the magic tag `current`, or after `previous` (the state
+/// format before it), with whether it was `current`; `None` for neither.
+pub fn versioned<'a>(
+    bytes: &'a [u8],
+    current: &[u8; 8],
+    previous: &[u8; 8],
+) -> Option<(&'a [u8], bool)> {
+    bytes
+        .strip_prefix(current.as_slice())
+        .map(|b| (b, true))
+        .or_else(|| bytes.strip_prefix(previous.as_slice()).map(|b| (b, false)))
+}
+
 /// Reads what a [`Writer`] wrote; every error is "truncated or inconsistent".
 pub struct Reader<'a>(pub &'a [u8]);
 
@@ -76,7 +89,40 @@ impl Reader<'_> {
         Ok(Mlp { layers })
     }
 
+    /// The novelty amount of `oodtool_mlp::columns`, one finite,
+    /// non-negative number, where the state has one (`present`), else 0.
+    pub fn novelty(&mut self, present: bool) -> Result<f32, ReadError> {
+        if !present {
+            return Ok(0.0);
+        }
+        match self.vec()?.as_slice() {
+            [v] if v.is_finite() && *v >= 0.0 => Ok(*v),
+            _ => Err("the novelty amount is not one finite, non-negative number"),
+        }
+    }
+
     pub fn finished(&self) -> bool {
         self.0.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn both_state_versions_read_and_the_novelty_amount_is_checked() {
+        let mut w = Writer(b"NEWSTATE".to_vec());
+        w.vec(&[2.5]);
+        let (body, current) = versioned(&w.0, b"NEWSTATE", b"OLDSTATE").unwrap();
+        assert!(current);
+        assert_eq!(Reader(body).novelty(true), Ok(2.5));
+        let (body, current) = versioned(b"OLDSTATErest", b"NEWSTATE", b"OLDSTATE").unwrap();
+        assert!(!current);
+        assert_eq!(Reader(body).novelty(false), Ok(0.0));
+        assert!(versioned(b"OTHER...", b"NEWSTATE", b"OLDSTATE").is_none());
+        let mut bad = Writer(Vec::new());
+        bad.vec(&[f32::NAN]);
+        assert!(Reader(&bad.0).novelty(true).is_err());
     }
 }
