@@ -67,13 +67,16 @@ fn seed_suffix(model: &str) -> Option<(&str, &str)> {
         .filter(|(_, seed)| !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()))
 }
 
-/// The vanilla model a model is compared with: `vanilla` for seed 0's
-/// names, `vanilla_seed<S>` for `<variant>_seed<S>`.
-fn twin(model: &str) -> String {
-    seed_suffix(model).map_or_else(
-        || "vanilla".into(),
-        |(_, seed)| format!("vanilla_seed{seed}"),
-    )
+/// The vanilla models a model may be compared with, in order of
+/// preference: `vanilla` for seed 0's names, `vanilla_seed<S>` for
+/// `<variant>_seed<S>`, and for `_seed0` names also `vanilla` (the
+/// committed seed-0 model carries no suffix).
+fn twins(model: &str) -> Vec<String> {
+    match seed_suffix(model) {
+        None => vec!["vanilla".into()],
+        Some((_, "0")) => vec!["vanilla_seed0".into(), "vanilla".into()],
+        Some((_, seed)) => vec![format!("vanilla_seed{seed}")],
+    }
 }
 
 /// The variant without its seed suffix (the paper's rows are by variant).
@@ -480,13 +483,11 @@ fn print_table(rows: &[Row], surrogates: &[String]) {
     let compared: Vec<(&Row, &Row)> = rows
         .iter()
         .filter_map(|r| {
-            let twin = twin(&r.model);
-            (r.model != twin)
-                .then(|| {
-                    rows.iter()
-                        .find(|v| v.model == twin && v.config == r.config)
-                })
-                .flatten()
+            let twins = twins(&r.model);
+            twins
+                .iter()
+                .filter(|t| **t != r.model && !twins.contains(&r.model))
+                .find_map(|t| rows.iter().find(|v| &v.model == t && v.config == r.config))
                 .map(|v| (r, v))
         })
         .collect();
@@ -512,10 +513,11 @@ mod tests {
 
     #[test]
     fn a_model_is_compared_with_the_vanilla_model_of_its_seed() {
-        assert_eq!(twin("lam10_zu4"), "vanilla");
-        assert_eq!(twin("lam10_zu4_seed1"), "vanilla_seed1");
-        assert_eq!(twin("regularized_seed12"), "vanilla_seed12");
-        assert_eq!(twin("odd_seedx"), "vanilla");
+        assert_eq!(twins("lam10_zu4"), ["vanilla"]);
+        assert_eq!(twins("lam10_zu4_seed1"), ["vanilla_seed1"]);
+        assert_eq!(twins("regularized_seed12"), ["vanilla_seed12"]);
+        assert_eq!(twins("det_g0.5_seed0"), ["vanilla_seed0", "vanilla"]);
+        assert_eq!(twins("odd_seedx"), ["vanilla"]);
         assert_eq!(variant("regularized_seed1"), "regularized");
         assert_eq!(variant("lam10_zu4"), "lam10_zu4");
     }
