@@ -1,34 +1,56 @@
-"""Export a JAX world model as an oodtool bundle.
+"""Export a world model as an oodtool bundle, from JAX or from PyTorch.
 
-A bundle is a folder with `bundle.json` (the manifest, documented in the
-README) and three ONNX graphs, all with a dynamic batch dimension first:
+A bundle is a folder with `bundle.json` (the manifest, documented in
+host/WORLD_MODELS.md) and ONNX graphs, all with a dynamic batch dimension
+first:
 
 - encoder   obs -> z                         (Markov encoder)
 - dynamics  (z, u) -> z_pred
-- jvp       (z, u, v) -> (z_pred, J_u F(z, u) v), from jax.jvp
+- jvp       (z, u, v) -> (z_pred, J_u F(z, u) v): JAX bundles only
 
-Use it for your own model:
+From JAX (jax2onnx), pure functions with their parameters closed over:
 
     from oodtool_export import export_markov_bundle
     export_markov_bundle("my_bundle", encoder=enc_fn, dynamics=dyn_fn,
                          obs_shape=(64,), dz=32, du=2, u_low=[-1, -1], u_high=[1, 1])
 
-where `enc_fn(obs[B, ...]) -> z[B, dz]` and `dyn_fn(z[B, dz], u[B, du]) -> z_pred[B, dz]`
-are pure JAX functions with their parameters closed over.
+where `enc_fn(obs[B, ...]) -> z[B, dz]` and `dyn_fn(z[B, dz], u[B, du]) -> z_pred[B, dz]`.
+
+From PyTorch (torch.onnx.export), `torch.nn.Module`s with those forwards:
+
+    from oodtool_export import export_torch_markov_bundle
+    export_torch_markov_bundle("my_bundle", encoder=enc_module, dynamics=dyn_module,
+                               obs_shape=(64,), dz=32, du=2, u_low=[-1, -1], u_high=[1, 1])
+
+A PyTorch bundle has no JVP graph: `torch.func.jvp` (and forward-mode
+`torch.autograd.forward_ad`) fix the batch dimension when torch.export
+traces them (torch 2.15: "You marked B as dynamic but your code specialized
+it to be a constant"), and the TorchScript exporter fails on them, so
+`oodtool sensitivity` takes central finite differences of the dynamics
+graph instead. Recurrent PyTorch models are not covered yet.
 
 Every graph is checked before the bundle is left in place: it must load in
-ONNX Runtime and agree with the JAX function on random inputs (batch 3).
-Otherwise `ExportError` names the graph, the worst difference and the likely
-cause, and no bundle is written (the export is staged beside `out_dir` and
-renamed in). Two known ways real exports break:
+ONNX Runtime and agree with the source model on random inputs (batches of 3
+and 1, so that a batch size fixed in the graph is caught). Otherwise
+`ExportError` names the graph, the worst difference and the likely cause,
+and no bundle is written (the export is staged beside `out_dir` and renamed
+in). Known ways real exports break:
 
-- `jnp.maximum(1, x)` (an int and a float) becomes an ONNX `Max` with mixed
-  int32/float operands, which ONNX Runtime refuses to load: write
+- JAX: `jnp.maximum(1, x)` (an int and a float) becomes an ONNX `Max` with
+  mixed int32/float operands, which ONNX Runtime refuses to load: write
   `jnp.maximum(1.0, x)`.
-- A `jax.custom_vjp` function in the dynamics has no forward-mode rule, so
-  `jax.jvp` (the JVP graph) fails: give it a `jax.custom_jvp` instead (or
+- JAX: a `jax.custom_vjp` function in the dynamics has no forward-mode rule,
+  so `jax.jvp` (the JVP graph) fails: give it a `jax.custom_jvp` instead (or
   express it with primitives JAX differentiates), and keep the custom_vjp
   for training only.
+- PyTorch: a forward that fixes the batch size (`x.view(3, -1)`, or
+  `torch.func.jvp`/`vmap` inside the module) cannot be exported with a
+  dynamic batch: write `x.reshape(x.shape[0], -1)`.
+- PyTorch: Python control flow on tensor values (`if x.sum() > 0`) cannot
+  be traced: use `torch.where`.
+
+The JAX and PyTorch halves import their framework only when called, so each
+works in an environment that has only its own.
 """
 
 import contextlib
@@ -36,10 +58,7 @@ import json
 import os
 import shutil
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from jax2onnx import to_onnx
 
 SCHEMA_VERSION = 1
 # ONNX Runtime's float32 kernels may reorder sums: agreement within this.
@@ -47,7 +66,8 @@ RTOL, ATOL = 1e-4, 1e-5
 
 
 class ExportError(RuntimeError):
-    """A graph that does not load in ONNX Runtime or does not agree with JAX."""
+    """A graph that does not convert, does not load in ONNX Runtime, or does
+    not agree with the source model."""
 
 
 def _hint(text):
@@ -57,17 +77,33 @@ def _hint(text):
     if "custom_vjp" in text or "forward-mode" in text or "custom_lin" in text:
         return (" Likely cause: a jax.custom_vjp function, which has no forward-mode (JVP) rule; give it a"
                 " jax.custom_jvp, or export a version without the custom_vjp.")
+    if "specialized it to be a constant" in text or "Constraints violated" in text:
+        return (" Likely cause: the forward fixes the batch size (x.view(3, -1), or torch.func.jvp/vmap inside"
+                " the module); keep the first dimension symbolic: x.reshape(x.shape[0], -1).")
+    if "data-dependent" in text or "data dependent" in text:
+        return (" Likely cause: Python control flow on tensor values (if x.sum() > 0); write it with"
+                " torch.where.")
+    if "Got invalid dimensions" in text:
+        return " Likely cause: a batch size fixed in the graph; the bundle's graphs need a dynamic first dimension."
     return ""
 
 
-def _example(spec, rng):
-    """A random batch of 3 for one input spec."""
-    if isinstance(spec, jax.ShapeDtypeStruct):
-        return rng.integers(0, 256, size=(3,) + tuple(spec.shape[1:]), dtype=np.uint8)
-    return rng.standard_normal((3,) + tuple(spec[1:])).astype(np.float32)
+def _first_line(e):
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
 
 
-def _check(fn, inputs, input_names, output_names, path):
+def _example(tail, dtype, rng, batch):
+    """A random batch for one input: uint8 pixels or standard normals."""
+    if dtype == np.uint8:
+        return rng.integers(0, 256, size=(batch,) + tail, dtype=np.uint8)
+    return rng.standard_normal((batch,) + tail).astype(np.float32)
+
+
+def _check(source, inputs, input_names, output_names, path, framework="JAX", batches=(3, 1)):
+    """Loads the graph at `path` in ONNX Runtime and compares it with
+    `source` (numpy arrays in, arrays out) on random inputs at each batch
+    size. `inputs` are (shape without the batch, numpy dtype) pairs."""
     import onnxruntime as ort
 
     graph = os.path.basename(path)
@@ -76,26 +112,53 @@ def _check(fn, inputs, input_names, output_names, path):
     except Exception as e:  # noqa: BLE001 - any load failure is the export's fault
         raise ExportError(f"{graph}: ONNX Runtime cannot load the graph: {e}.{_hint(str(e))}") from e
     rng = np.random.default_rng(0)
-    args = [_example(s, rng) for s in inputs]
-    try:
-        want = fn(*[jnp.asarray(a) for a in args])
-    except Exception as e:  # noqa: BLE001
-        raise ExportError(f"{graph}: the JAX function fails on example inputs: {e}.{_hint(str(e))}") from e
-    want = want if isinstance(want, (tuple, list)) else (want,)
-    got = session.run(output_names, dict(zip(input_names, args)))
-    for name, w, g in zip(output_names, want, got):
-        w = np.asarray(w, np.float64)
-        g = np.asarray(g, np.float64)
-        if w.shape != g.shape:
-            raise ExportError(f"{graph}: output `{name}` has shape {g.shape} in ONNX Runtime, {w.shape} in JAX")
-        if not np.allclose(g, w, rtol=RTOL, atol=ATOL):
-            worst = float(np.max(np.abs(g - w)))
-            raise ExportError(
-                f"{graph}: output `{name}` differs from JAX by up to {worst:.3g} (tolerance rtol {RTOL}, atol {ATOL}):"
-                " an op the converter translates with other semantics, or a dtype the graph truncates")
+    for batch in batches:
+        args = [_example(tail, dtype, rng, batch) for tail, dtype in inputs]
+        try:
+            want = source(*args)
+        except Exception as e:  # noqa: BLE001
+            hint = _hint(str(e))
+            if not hint and batch != batches[0]:
+                hint = _hint("specialized it to be a constant")  # it ran at the first batch size
+            raise ExportError(f"{graph}: the {framework} model fails on example inputs (a batch of {batch}):"
+                              f" {_first_line(e)}.{hint}") from e
+        want = want if isinstance(want, (tuple, list)) else (want,)
+        try:
+            got = session.run(output_names, dict(zip(input_names, args)))
+        except Exception as e:  # noqa: BLE001
+            raise ExportError(f"{graph}: ONNX Runtime cannot run the graph on a batch of {batch}: "
+                              f"{_first_line(e)}.{_hint(str(e))}") from e
+        for name, w, g in zip(output_names, want, got):
+            w = np.asarray(w, np.float64)
+            g = np.asarray(g, np.float64)
+            if w.shape != g.shape:
+                raise ExportError(f"{graph}: output `{name}` has shape {g.shape} in ONNX Runtime, {w.shape} in"
+                                  f" {framework}")
+            if not np.allclose(g, w, rtol=RTOL, atol=ATOL):
+                worst = float(np.max(np.abs(g - w)))
+                raise ExportError(
+                    f"{graph}: output `{name}` differs from {framework} by up to {worst:.3g} on a batch of {batch}"
+                    f" (tolerance rtol {RTOL}, atol {ATOL}): an op the converter translates with other semantics,"
+                    " a dtype the graph truncates, or a forward that behaves differently while it is exported")
+
+
+def _jax_inputs(specs):
+    """(tail, dtype) pairs and the batch sizes to check for jax2onnx input
+    specs: a shape tuple with the batch first (float32), or a
+    ShapeDtypeStruct (uint8 observations); an int batch is checked alone."""
+    pairs, fixed = [], None
+    for spec in specs:
+        shape = tuple(spec.shape) if hasattr(spec, "dtype") else tuple(spec)
+        pairs.append((shape[1:], np.uint8 if hasattr(spec, "dtype") else np.float32))
+        if isinstance(shape[0], int):
+            fixed = shape[0]
+    return pairs, ((fixed,) if fixed is not None else (3, 1))
 
 
 def _save(fn, inputs, input_names, output_names, path):
+    import jax.numpy as jnp
+    from jax2onnx import to_onnx
+
     try:
         model = to_onnx(fn, inputs, input_names=input_names, output_names=output_names,
                         model_name=os.path.basename(path))
@@ -103,7 +166,8 @@ def _save(fn, inputs, input_names, output_names, path):
         raise ExportError(f"{os.path.basename(path)}: jax2onnx cannot convert it: {e}.{_hint(str(e))}") from e
     with open(path, "wb") as f:
         f.write(model.SerializeToString())
-    _check(fn, inputs, input_names, output_names, path)
+    pairs, batches = _jax_inputs(inputs)
+    _check(lambda *a: fn(*[jnp.asarray(x) for x in a]), pairs, input_names, output_names, path, "JAX", batches)
 
 
 @contextlib.contextmanager
@@ -127,6 +191,8 @@ def _staged(out_dir):
 def jvp_of(dynamics):
     """(z, u, v) -> (F(z, u), J_u F(z, u) v): a forward-mode derivative along v."""
 
+    import jax
+
     def jvp(z, u, v):
         return jax.jvp(lambda uu: dynamics(z, uu), (u,), (v,))
 
@@ -139,6 +205,9 @@ def _obs_spec(obs_shape, obs_dtype):
     if obs_dtype == "float32":
         return ("B",) + tuple(obs_shape)
     if obs_dtype == "uint8":
+        import jax
+        import jax.numpy as jnp
+
         (b,) = jax.export.symbolic_shape("B")
         return jax.ShapeDtypeStruct((b,) + tuple(obs_shape), jnp.uint8)
     raise ValueError(f"obs_dtype must be 'float32' or 'uint8', not {obs_dtype!r}")
@@ -166,6 +235,12 @@ def _markov(out_dir, final_dir, encoder, dynamics, obs_shape, dz, du, u_low, u_h
               os.path.join(out_dir, "dynamics.onnx"))
     _save(jvp_of(dynamics), [("B", dz), ("B", du), ("B", du)], ["z", "u", "v"], ["z_pred", "jvp"],
           os.path.join(out_dir, "jvp.onnx"))
+    return _write_markov_manifest(out_dir, final_dir, name, obs_name, obs_shape, obs_dtype, dz, du, u_low, u_high,
+                                  gaussian_prior=prior_std is not None, jvp=True)
+
+
+def _write_markov_manifest(out_dir, final_dir, name, obs_name, obs_shape, obs_dtype, dz, du, u_low, u_high,
+                           gaussian_prior, jvp):
     manifest = {
         "format": "oodtool-world-model",
         "schema_version": SCHEMA_VERSION,
@@ -184,21 +259,107 @@ def _markov(out_dir, final_dir, encoder, dynamics, obs_shape, dz, du, u_low, u_h
             "latent_inputs": {"z": "z"},
             "control_input": "u",
             "latent_outputs": {"z": "z_pred"},
-            **({"prior": {"z": {"kind": "gaussian", "mean": "z_pred", "std": "z_std"}}} if prior_std else {}),
+            **({"prior": {"z": {"kind": "gaussian", "mean": "z_pred", "std": "z_std"}}} if gaussian_prior else {}),
         },
-        "jvp": {
+    }
+    if jvp:
+        manifest["jvp"] = {
             "file": "jvp.onnx",
             "latent_inputs": {"z": "z"},
             "control_input": "u",
             "tangent_input": "v",
             "latent_outputs": {"z": "z_pred"},
             "tangent_outputs": {"z": "jvp"},
-        },
-    }
+        }
     with open(os.path.join(out_dir, "bundle.json"), "w") as f:
         json.dump(manifest, f, indent=2)
         f.write("\n")
     return manifest
+
+
+def export_torch_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low, u_high, name=None,
+                               obs_name="obs", obs_dtype="float32"):
+    """Export a Markov PyTorch world model: `encoder` and `dynamics` are
+    `torch.nn.Module`s with `forward(obs[B, ...]) -> z[B, dz]` and
+    `forward(z[B, dz], u[B, du]) -> z_pred[B, dz]`, exported in eval mode
+    with torch.onnx's dynamo exporter and a dynamic batch dimension. No JVP
+    graph (see the module's docstring): `sensitivity` uses finite
+    differences. `obs_dtype="uint8"` makes the encoder take uint8
+    observations (scale them inside `forward`)."""
+    if obs_dtype not in ("float32", "uint8"):
+        raise ValueError(f"obs_dtype must be 'float32' or 'uint8', not {obs_dtype!r}")
+    with _staged(out_dir) as stage:
+        obs = (tuple(obs_shape), np.uint8 if obs_dtype == "uint8" else np.float32)
+        _save_torch(encoder, [obs], [obs_name], ["z"], os.path.join(stage, "encoder.onnx"))
+        _save_torch(dynamics, [((dz,), np.float32), ((du,), np.float32)], ["z", "u"], ["z_pred"],
+                    os.path.join(stage, "dynamics.onnx"))
+        return _write_markov_manifest(stage, out_dir, name, obs_name, obs_shape, obs_dtype, dz, du, u_low, u_high,
+                                      gaussian_prior=False, jvp=False)
+
+
+def _strip_trace_metadata(path):
+    """Drops the exporter's per-node metadata (source stack traces with the
+    exporting machine's file paths, FX node dumps), so that the graph is the
+    same wherever it was exported from."""
+    import onnx
+
+    model = onnx.load(path)
+
+    def clean(graph):
+        for node in graph.node:
+            keep = [p for p in node.metadata_props if not p.key.startswith("pkg.torch.")]
+            del node.metadata_props[:]
+            node.metadata_props.extend(keep)
+            node.doc_string = ""
+            for attr in node.attribute:
+                if attr.type == onnx.AttributeProto.GRAPH:
+                    clean(attr.g)
+                for g in attr.graphs:
+                    clean(g)
+
+    clean(model.graph)
+    for fn in model.functions:
+        for node in fn.node:
+            del node.metadata_props[:]
+    onnx.save(model, path)
+
+
+def _save_torch(module, inputs, input_names, output_names, path):
+    import logging
+    import warnings
+
+    import torch
+
+    graph = os.path.basename(path)
+    module = module.eval()
+    example = tuple(torch.from_numpy(_example(tail, dtype, np.random.default_rng(1), 3)) for tail, dtype in inputs)
+    batch = torch.export.Dim("batch", min=1)
+    # The exporter logs each step and every torchvision op it skips; an
+    # export error is raised, so its progress lines only hide the result.
+    quiet = [logging.getLogger(n) for n in ("torch.onnx", "torch.export", "torch._dynamo", "torch.fx")]
+    levels = [q.level for q in quiet]
+    for q in quiet:
+        q.setLevel(logging.ERROR)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*axis name.*will not be used")
+            warnings.filterwarnings("ignore", message=".*torch.jit.script. is deprecated")
+            torch.onnx.export(module, example, path, input_names=input_names, output_names=output_names,
+                              dynamic_shapes=tuple({0: batch} for _ in example), dynamo=True, external_data=False,
+                              verbose=False)
+    except Exception as e:  # noqa: BLE001
+        raise ExportError(f"{graph}: torch.onnx.export cannot convert it: {_first_line(e)}.{_hint(str(e))}") from e
+    finally:
+        for q, level in zip(quiet, levels):
+            q.setLevel(level)
+    _strip_trace_metadata(path)
+
+    def source(*args):
+        with torch.no_grad():
+            out = module(*[torch.from_numpy(a) for a in args])
+        return tuple(o.numpy() for o in out) if isinstance(out, (tuple, list)) else out.numpy()
+
+    _check(source, inputs, input_names, output_names, path, "PyTorch")
 
 
 def export_recurrent_bundle(out_dir, *, observe, imagine, imagine_diff, obs_shape, deter, stoch, du, u_low, u_high,
@@ -220,6 +381,8 @@ def export_recurrent_bundle(out_dir, *, observe, imagine, imagine_diff, obs_shap
 
 def _recurrent(out_dir, final_dir, observe, imagine, imagine_diff, obs_shape, deter, stoch, du, u_low, u_high, name,
                obs_name):
+    import jax
+
     g, c = stoch
     obs_spec = ("B",) + tuple(obs_shape)
     _save(observe, [("B", deter), ("B", g, c), ("B", du), obs_spec], ["deter_prev", "stoch_prev", "u_prev", obs_name],

@@ -58,29 +58,63 @@ fn run(
     .unwrap()
 }
 
+/// The fixture's observations, encoded by ONNX Runtime, match the latents,
+/// predictions and successors its source framework computed (within 1e-5).
+fn encode_matches_the_reference(name: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded(name, dir.path());
+    let reference = fixture(name).join("reference.npz");
+    for (key, ours) in [("z", &set.z), ("u", &set.u), ("z_pred", &set.z_pred)] {
+        let want = npz_f32(&reference, key);
+        assert_eq!(ours.len(), want.len(), "{name} {key}");
+        let worst = ours
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "{name} {key}: max difference {worst}");
+    }
+    let z_next = npz_f32(&dir.path().join(format!("{name}.npz")), "z_next");
+    let want = npz_f32(&reference, "z_next");
+    assert!(z_next.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-5));
+    // 12 episodes of 15 steps: 14 transitions each.
+    assert_eq!(set.n, 12 * 14);
+    assert_eq!(set.episode.as_ref().unwrap()[14], 1);
+}
+
 #[test]
 fn encode_matches_the_jax_reference() {
-    let dir = tempfile::tempdir().unwrap();
     for name in ["linear", "mlp", "rssm"] {
-        let set = encoded(name, dir.path());
-        let reference = fixture(name).join("reference.npz");
-        for (key, ours) in [("z", &set.z), ("u", &set.u), ("z_pred", &set.z_pred)] {
-            let want = npz_f32(&reference, key);
-            assert_eq!(ours.len(), want.len(), "{name} {key}");
-            let worst = ours
-                .iter()
-                .zip(&want)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
-            assert!(worst < 1e-5, "{name} {key}: max difference {worst}");
-        }
-        let z_next = npz_f32(&dir.path().join(format!("{name}.npz")), "z_next");
-        let want = npz_f32(&reference, "z_next");
-        assert!(z_next.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-5));
-        // 12 episodes of 15 steps: 14 transitions each.
-        assert_eq!(set.n, 12 * 14);
-        assert_eq!(set.episode.as_ref().unwrap()[14], 1);
+        encode_matches_the_reference(name);
     }
+}
+
+#[test]
+fn a_pytorch_bundle_encodes_to_the_pytorch_reference() {
+    encode_matches_the_reference("torch_mlp");
+}
+
+/// models/make_torch_fixture.py exports no JVP graph (PyTorch's exporters
+/// cannot export torch.func.jvp with a dynamic batch), so the norms come
+/// from central differences of the dynamics graph; they match the
+/// float64 torch.func.jacfwd norms committed beside it.
+#[test]
+fn a_pytorch_bundle_s_finite_differences_match_its_autograd_norms() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded("torch_mlp", dir.path());
+    let (report, samples) = run("torch_mlp", &set, &Request::default());
+    assert_eq!(report.derivative, "finite differences");
+    assert_eq!(report.method, Method::Exact);
+    let want = npz_f32(&fixture("torch_mlp").join("reference.npz"), "jac_norm2");
+    assert_eq!(samples.norm2.len(), want.len());
+    let mut worst = 0.0f64;
+    for (i, (&got, &w)) in samples.norm2.iter().zip(&want).enumerate() {
+        let rel = ((got - f64::from(w)) / f64::from(w)).abs();
+        assert!(rel < 1e-2, "sample {i}: {got} against autograd {w}");
+        worst = worst.max(rel);
+    }
+    // Central differences of a smooth model in float32: far inside 1e-2.
+    assert!(worst < 1e-3, "worst relative difference {worst}");
 }
 
 #[test]
