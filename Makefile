@@ -121,7 +121,14 @@ install-capi: deps
 	install -m 644 target/release/liboodtool_c.a $(PREFIX)/lib/
 	sed -e 's|@PREFIX@|$(PREFIX)|' -e 's|@VERSION@|$(CAPI_VERSION)|' host/capi/oodtool.pc.in > $(PREFIX)/lib/pkgconfig/oodtool.pc
 
-# Release build of FAISS is a second 5-minute compile.
-bench: deps $(PYENV)/bin/python fixtures python-package
+# Release build of FAISS is a second 5-minute compile. The kNN-at-scale
+# bench's real set: 4000 Dubins episodes (82k training transitions)
+# encoded by lam10_zu4.
+KNN_DUBINS := target/bench-data/dubins_latents.npz
+$(KNN_DUBINS): build
+	$(DUBINS) generate --out target/bench-data/dubins --seed 7 --episodes 4000
+	$(OODTOOL) encode --model $(LAM) --obs target/bench-data/dubins/train.npz --out $@
+
+bench: deps $(PYENV)/bin/python fixtures python-package $(KNN_DUBINS)
 	$(CARGO) build --release --locked -p oodtool-knn -p oodtool-fm -p oodtool-ensemble -p oodtool-capi
-	$(CARGO) bench --locked -p oodtool-tests
+	OODTOOL_KNN_DUBINS=$(KNN_DUBINS) $(CARGO) bench --locked -p oodtool-tests

@@ -23,31 +23,11 @@ use oodtool::fit::{calibrate, fit, CalibrateOptions, FitRequest};
 use oodtool::source::Loader;
 use oodtool::world_model::{encode::encode_file, Bundle, BundleOptions};
 use oodtool::{Alpha, NoReport};
+use oodtool_tests::stats::{interval, quantile};
 use oodtool_tests::{fixtures_dir, model_fixture, registry_in, workspace_root};
-use rand::{rngs::StdRng, Rng, SeedableRng};
 
 /// Rounds per language and case.
 const ROUNDS: usize = 5;
-
-fn quantile(v: &[f64], q: f64) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[((s.len() - 1) as f64 * q).round() as usize]
-}
-
-/// A 95% bootstrap interval of `stat(a, b)` over resamples of both.
-fn interval(a: &[f64], b: &[f64], stat: impl Fn(f64, f64) -> f64) -> (f64, f64) {
-    let mut rng = StdRng::seed_from_u64(3);
-    let mut v: Vec<f64> = (0..1000)
-        .map(|_| {
-            let ra: Vec<f64> = (0..a.len()).map(|_| a[rng.gen_range(0..a.len())]).collect();
-            let rb: Vec<f64> = (0..b.len()).map(|_| b[rng.gen_range(0..b.len())]).collect();
-            stat(quantile(&ra, 0.5), quantile(&rb, 0.5))
-        })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    (quantile(&v, 0.025), quantile(&v, 0.975))
-}
 
 fn join(v: &[f32]) -> String {
     v.iter()

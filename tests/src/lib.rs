@@ -5,6 +5,8 @@
 //! (the `oodtool` binary and the plugin cdylibs beside it); the fixtures are
 //! built on first use into `target/fixtures`.
 
+pub mod stats;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;

@@ -776,3 +776,57 @@ fn inspect_describes_a_bundle_and_fails_on_a_lying_one() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("mismatch"), "{}", stderr(&o));
 }
+
+/// Brute-force mean distance of row i of `x` (width d) to its k nearest
+/// other rows.
+fn brute_knn(x: &[f32], d: usize, i: usize, k: usize) -> f64 {
+    let n = x.len() / d;
+    let mut dist: Vec<f64> = (0..n)
+        .filter(|&j| j != i)
+        .map(|j| {
+            (0..d)
+                .map(|c| f64::from(x[i * d + c] - x[j * d + c]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    dist.sort_by(f64::total_cmp);
+    dist[..k].iter().sum::<f64>() / k as f64
+}
+
+#[test]
+fn an_ivf_support_ranking_reports_how_often_it_got_the_exact_score() {
+    use oodtool::world_model::sensitivity::SupportIndex;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.npz");
+    oodtool_tests::Set::gaussian(5000, 8, 2, 0.0, 4).write(&path);
+    let set = TransitionSet::load(&path).unwrap();
+    let k = 5;
+    let req = |support_index| Request {
+        k,
+        support_index,
+        ..Request::default()
+    };
+    let (flat, flat_s) = run("mlp", &set, &req(SupportIndex::Flat));
+    assert!(flat.support_check.is_none());
+    // Below the plugin's threshold, auto is the flat search.
+    let (_, auto_s) = run("mlp", &set, &req(SupportIndex::Auto));
+    assert_eq!(auto_s.knn_score, flat_s.knn_score);
+    let (ivf, ivf_s) = run("mlp", &set, &req(SupportIndex::Ivf));
+    let c = ivf.support_check.expect("an IVF ranking is checked");
+    assert_eq!((c.index, c.rows), (SupportIndex::Ivf, 1000));
+    // The check's share, recomputed by brute force on the same rows.
+    let exact = (0..1000)
+        .map(|r| r * 5000 / 1000)
+        .filter(|&i| {
+            let want = brute_knn(&set.z_pred, 8, i, k);
+            (f64::from(ivf_s.knn_score[i]) - want).abs() <= 1e-4 * want
+        })
+        .count();
+    assert!(
+        (c.exact_share - exact as f64 / 1000.0).abs() < 0.005,
+        "{} against {exact} of 1000",
+        c.exact_share
+    );
+    assert!(c.median_excess >= -1e-4 && c.max_excess >= c.median_excess);
+}

@@ -36,6 +36,42 @@ pub enum SupportSpace {
     Zu,
 }
 
+/// The kNN plugin's index for ranking the support: exact, IVF, or the
+/// plugin's `auto` (flat below 250k samples, IVF from there on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SupportIndex {
+    Flat,
+    Ivf,
+    Auto,
+}
+
+impl SupportIndex {
+    fn name(self) -> &'static str {
+        match self {
+            SupportIndex::Flat => "flat",
+            SupportIndex::Ivf => "ivf",
+            SupportIndex::Auto => "auto",
+        }
+    }
+}
+
+/// How an approximate support ranking compares with exact search, on
+/// evenly spaced sampled rows: the share whose kNN score is the exact one
+/// (all k neighbours found), and the median and largest relative excess of
+/// the others' scores (0 when there are none).
+#[derive(Debug, Clone, Serialize)]
+pub struct SupportCheck {
+    pub index: SupportIndex,
+    pub rows: usize,
+    pub exact_share: f64,
+    pub median_excess: f64,
+    pub max_excess: f64,
+}
+
+/// Sampled rows the approximate ranking is checked on.
+const SUPPORT_CHECK_ROWS: usize = 1000;
+
 #[derive(Debug, Clone)]
 pub struct Request {
     pub beta: f64,
@@ -45,6 +81,7 @@ pub struct Request {
     pub method: Method,
     pub seed: u64,
     pub support_space: SupportSpace,
+    pub support_index: SupportIndex,
     /// Also compare the JVP graph with the dynamics graph (see
     /// [`super::jvp_check`]).
     pub check_jvp: bool,
@@ -64,6 +101,7 @@ impl Default for Request {
             method: Method::Auto,
             seed: 0,
             support_space: SupportSpace::ZPred,
+            support_index: SupportIndex::Auto,
             check_jvp: false,
             tolerance: 1e-3,
             fd_step: 1e-3,
@@ -122,6 +160,9 @@ pub struct SensitivityReport {
     /// "jvp graph" or "finite differences".
     pub derivative: String,
     pub support_space: SupportSpace,
+    /// With an index other than flat: the ranking's kNN scores against
+    /// exact search on sampled rows.
+    pub support_check: Option<SupportCheck>,
     pub k: usize,
     pub beta: f64,
     pub g: f64,
@@ -385,13 +426,15 @@ fn jacobian_norms(
 }
 
 /// Mean distance of each sample to its k nearest other samples in the
-/// support space, with the kNN plugin (FAISS) through the plugin ABI.
+/// support space, with the kNN plugin (FAISS) through the plugin ABI, and,
+/// for an index other than flat, its check against exact search.
 fn knn_scores(
     registry: &Registry,
     set: &TransitionSet,
     space: SupportSpace,
+    index: SupportIndex,
     k: usize,
-) -> Result<Vec<f32>> {
+) -> Result<(Vec<f32>, Option<SupportCheck>)> {
     let (n, dz, du) = (set.n, set.dz, set.du);
     if n <= k + 1 {
         return Err(Error::input(
@@ -419,16 +462,69 @@ fn knn_scores(
     let view = oodtool_sdk::Transitions::new(n, d, 1, &vectors, &dummy, &vectors)
         .map_err(|e| Error::Internal(e.to_string()))?;
     let lib = registry.get("knn")?;
+    let fitted = |config: String| -> Result<oodtool_sdk::SurrogateInstance> {
+        let mut knn = lib.create(&config).map_err(|e| Error::plugin("knn", e))?;
+        knn.fit(&view, 0, &mut oodtool_sdk::NoProgress)
+            .map_err(|e| Error::plugin("knn", e))?;
+        Ok(knn)
+    };
     // The plugin's own score, each sample left out of its neighbours.
-    let mut knn = lib
-        .create(&format!("{{\"k\": {k}, \"exclude_self\": true}}"))
-        .map_err(|e| Error::plugin("knn", e))?;
-    knn.fit(&view, 0, &mut oodtool_sdk::NoProgress)
-        .map_err(|e| Error::plugin("knn", e))?;
+    let mut knn = fitted(format!(
+        "{{\"k\": {k}, \"exclude_self\": true, \"index\": \"{}\"}}",
+        index.name()
+    ))?;
     let mut scores = vec![0.0f32; n];
     knn.score(&view, &mut scores)
         .map_err(|e| Error::plugin("knn", e))?;
-    Ok(scores)
+    drop(knn);
+    if index == SupportIndex::Flat {
+        return Ok((scores, None));
+    }
+    // Exact scores of sampled rows: their k + 1 nearest include the row
+    // itself at distance 0, so the mean over the other k is (k + 1) / k
+    // times the mean over k + 1. One IVF cell probed is an exhaustive scan
+    // of direct differences, where the row's own distance is exactly 0 (the
+    // flat index's inner products leave a rounding residue there).
+    let rows = n.min(SUPPORT_CHECK_ROWS);
+    let picked: Vec<usize> = (0..rows).map(|i| i * n / rows).collect();
+    let sample: Vec<f32> = picked
+        .iter()
+        .flat_map(|&i| vectors[i * d..(i + 1) * d].iter().copied())
+        .collect();
+    let sample_u = vec![0.0f32; rows];
+    let queries = oodtool_sdk::Transitions::new(rows, d, 1, &sample, &sample_u, &sample)
+        .map_err(|e| Error::Internal(e.to_string()))?;
+    let mut exact = vec![0.0f32; rows];
+    fitted(format!(
+        "{{\"k\": {}, \"index\": \"ivf\", \"nlist\": 1, \"nprobe\": 1}}",
+        k + 1
+    ))?
+    .score(&queries, &mut exact)
+    .map_err(|e| Error::plugin("knn", e))?;
+    let mut excess: Vec<f64> = picked
+        .iter()
+        .zip(&exact)
+        .map(|(&i, &e)| {
+            let e = f64::from(e) * (k + 1) as f64 / k as f64;
+            if e > 0.0 {
+                (f64::from(scores[i]) - e) / e
+            } else {
+                f64::from(scores[i])
+            }
+        })
+        .collect();
+    // Float rounding of the two searches, not a missed neighbour.
+    let exact_share = excess.iter().filter(|x| x.abs() <= 1e-4).count() as f64 / rows as f64;
+    excess.retain(|x| x.abs() > 1e-4);
+    excess.sort_by(f64::total_cmp);
+    let check = SupportCheck {
+        index,
+        rows,
+        exact_share,
+        median_excess: excess.get(excess.len() / 2).copied().unwrap_or(0.0),
+        max_excess: excess.last().copied().unwrap_or(0.0),
+    };
+    Ok((scores, Some(check)))
 }
 
 /// Total variance (trace of the covariance) of the rows of `x`.
@@ -513,7 +609,8 @@ pub fn check(
         (None, None)
     };
 
-    let knn = knn_scores(registry, set, req.support_space, req.k)?;
+    let (knn, support_check) =
+        knn_scores(registry, set, req.support_space, req.support_index, req.k)?;
     let n = set.n;
     let m = ((req.beta * n as f64).round() as usize).clamp(1, n);
     let mut order: Vec<usize> = (0..n).collect();
@@ -556,6 +653,7 @@ pub fn check(
             "finite differences".into()
         },
         support_space: req.support_space,
+        support_check,
         k: req.k,
         beta: req.beta,
         g: req.g,

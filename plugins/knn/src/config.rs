@@ -11,7 +11,21 @@ pub enum IndexKind {
     Flat,
     /// Inverted file: approximate, for large reference sets.
     Ivf,
+    /// Flat below `AUTO_IVF_FROM` reference transitions, IVF from there on
+    /// with `nlist` about 4 sqrt(n) and k-means on 64 rows per cell.
+    Auto,
 }
+
+/// Where `index = "auto"` switches to IVF. On this project's 2-core
+/// reference machine (tests/BENCHMARKS.md) a flat search of a 64-candidate
+/// filter step takes 16 ms over 100k references of Dz = 64 and 0.8 s over
+/// 1M, beyond a 10 Hz loop, where IVF with the defaults keeps recall@20 at
+/// 1.0 in a 30th of the time.
+pub const AUTO_IVF_FROM: usize = 250_000;
+
+/// k-means rows per IVF cell when `index = "auto"` picks IVF: FAISS's own
+/// sample (256 per cell) trains 4 times longer for the same recall at 1M.
+pub const AUTO_TRAIN_PER_CELL: usize = 64;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -21,6 +35,9 @@ pub struct KnnConfig {
     /// IVF cells; 0 picks about 4 sqrt(n).
     pub nlist: usize,
     pub nprobe: usize,
+    /// Rows the IVF quantizer's k-means trains on, evenly spaced over the
+    /// reference set; 0 leaves it to FAISS (at most 256 per cell).
+    pub train_size: usize,
     /// Query i is reference transition i (scoring the training set itself):
     /// leave it out of its own neighbours.
     pub exclude_self: bool,
@@ -37,6 +54,7 @@ impl Default for KnnConfig {
             index: IndexKind::Flat,
             nlist: 0,
             nprobe: 16,
+            train_size: 0,
             exclude_self: false,
             threads: 0,
         }
@@ -76,12 +94,18 @@ impl KnnConfig {
             ),
             ConfigKey::new(
                 "index",
-                "\"flat\" | \"ivf\"",
+                "\"flat\" | \"ivf\" | \"auto\"",
                 "\"flat\"",
-                "exact flat search, or an IVF index for large reference sets",
+                "exact flat search, an IVF index for large reference sets, or auto: IVF from 250000 reference transitions",
             ),
             ConfigKey::new("nlist", "integer", "0", "IVF cells (0: about 4 sqrt(n))"),
             ConfigKey::new("nprobe", "integer", "16", "IVF cells visited per query"),
+            ConfigKey::new(
+                "train_size",
+                "integer",
+                "0",
+                "rows the IVF k-means trains on, evenly spaced (0: FAISS's sample, at most 256 per cell)",
+            ),
             ConfigKey::new(
                 "exclude_self",
                 "boolean",

@@ -1,7 +1,9 @@
+use faiss::index::NativeIndex;
 use faiss::index::{flat::FlatIndexImpl, ivf_flat::IVFFlatIndexImpl};
 use faiss::Index;
 use oodtool_sdk::PluginError;
 
+use crate::config::{AUTO_IVF_FROM, AUTO_TRAIN_PER_CELL};
 use crate::{IndexKind, KnnConfig};
 
 pub enum KnnIndex {
@@ -20,6 +22,29 @@ pub enum KnnIndex {
     Ivf(IVFFlatIndexImpl),
 }
 
+/// IVF cells: `nlist`, or about 4 sqrt(n) when it is 0.
+fn cells(nlist: usize, n: usize) -> usize {
+    if nlist == 0 {
+        ((n as f64).sqrt() * 4.0).round().max(1.0) as usize
+    } else {
+        nlist
+    }
+}
+
+/// `size` rows evenly spaced over the `n` rows of `data` (all of them when
+/// `size` is 0 or at least `n`): a sample that does not depend on a seed.
+fn training_rows(data: &[f32], dz: usize, n: usize, size: usize) -> std::borrow::Cow<'_, [f32]> {
+    if size == 0 || size >= n {
+        return std::borrow::Cow::Borrowed(data);
+    }
+    let mut out = Vec::with_capacity(size * dz);
+    for i in 0..size {
+        let row = i * n / size;
+        out.extend_from_slice(&data[row * dz..(row + 1) * dz]);
+    }
+    std::borrow::Cow::Owned(out)
+}
+
 /// Rows [v, -||v||^2 / 2].
 fn augmented_reference(data: &[f32], dz: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(data.len() / dz.max(1) * (dz + 1));
@@ -34,6 +59,13 @@ extern "C" {
     // libgomp, which the static FAISS build links, and FAISS's own C API.
     fn omp_set_num_threads(n: std::os::raw::c_int);
     fn faiss_set_distance_compute_blas_threshold(value: std::os::raw::c_int);
+    fn faiss_IndexIVF_quantizer(index: *const std::ffi::c_void) -> *mut std::ffi::c_void;
+    fn faiss_Index_reconstruct_n(
+        index: *const std::ffi::c_void,
+        i0: i64,
+        ni: i64,
+        recons: *mut f32,
+    ) -> std::os::raw::c_int;
 }
 
 type SetThreads = unsafe extern "C" fn(std::os::raw::c_int);
@@ -104,9 +136,49 @@ impl KnnIndex {
         n: usize,
         data: &[f32],
     ) -> Result<Self, PluginError> {
+        Self::build_with(config, dz, n, data, None)
+    }
+
+    /// The IVF index's trained centroids (nlist rows of Dz), for the saved
+    /// state; None for flat.
+    pub fn centroids(&self) -> Result<Option<Vec<f32>>, PluginError> {
+        let KnnIndex::Ivf(index) = self else {
+            return Ok(None);
+        };
+        let nlist = index.nlist() as usize;
+        let mut out = vec![0.0f32; nlist * index.d() as usize];
+        // SAFETY: the pointer is this live IVF index (IndexIVFFlat starts
+        // with its IndexIVF base), whose quantizer is a flat index holding
+        // exactly nlist centroids of its dimension, the size of `out`.
+        let rc = unsafe {
+            let quantizer = faiss_IndexIVF_quantizer(index.inner_ptr() as *const _);
+            faiss_Index_reconstruct_n(quantizer, 0, nlist as i64, out.as_mut_ptr())
+        };
+        if rc != 0 {
+            return Err(PluginError::state("FAISS could not read the IVF centroids"));
+        }
+        Ok(Some(out))
+    }
+
+    /// As `build`, with an IVF index's centroids from a saved state: the
+    /// references are assigned to them, and k-means does not run again.
+    pub fn build_with(
+        config: &KnnConfig,
+        dz: usize,
+        n: usize,
+        data: &[f32],
+        centroids: Option<&[f32]>,
+    ) -> Result<Self, PluginError> {
         let d = u32::try_from(dz).map_err(|_| PluginError::data("latent dimension too large"))?;
         one_pass_per_batch();
-        match config.index {
+        let (kind, train_size) = match config.index {
+            IndexKind::Auto if n < AUTO_IVF_FROM => (IndexKind::Flat, 0),
+            IndexKind::Auto if config.train_size == 0 => {
+                (IndexKind::Ivf, AUTO_TRAIN_PER_CELL * cells(config.nlist, n))
+            }
+            kind => (kind, config.train_size),
+        };
+        match kind {
             IndexKind::Flat => {
                 let mut index = FlatIndexImpl::new_ip(d + 1).map_err(faiss_err)?;
                 index
@@ -118,12 +190,8 @@ impl KnnIndex {
                     queries: Vec::new(),
                 })
             }
-            IndexKind::Ivf => {
-                let nlist = if config.nlist == 0 {
-                    ((n as f64).sqrt() * 4.0).round().max(1.0) as usize
-                } else {
-                    config.nlist
-                };
+            IndexKind::Ivf | IndexKind::Auto => {
+                let nlist = cells(config.nlist, n);
                 // FAISS's k-means wants about 39 points per centroid.
                 if nlist > n {
                     return Err(PluginError::config(
@@ -131,10 +199,31 @@ impl KnnIndex {
                         format!("{nlist} cells for {n} reference transitions; use fewer cells"),
                     ));
                 }
-                let quantizer = FlatIndexImpl::new_l2(d).map_err(faiss_err)?;
+                if train_size > 0 && train_size < nlist.min(n) {
+                    return Err(PluginError::config(
+                        "train_size",
+                        format!("{train_size} training rows for {nlist} cells; k-means needs at least one per cell"),
+                    ));
+                }
+                let mut quantizer = FlatIndexImpl::new_l2(d).map_err(faiss_err)?;
+                if let Some(c) = centroids {
+                    if c.len() != nlist * dz {
+                        return Err(PluginError::state(format!(
+                            "the state holds {} IVF centroids, the config asks for {nlist} cells",
+                            c.len() / dz
+                        )));
+                    }
+                    quantizer.add(c).map_err(faiss_err)?;
+                }
                 let mut index =
                     IVFFlatIndexImpl::new_l2(quantizer, d, nlist as u32).map_err(faiss_err)?;
-                index.train(data).map_err(faiss_err)?;
+                // With a quantizer that already holds nlist centroids, FAISS
+                // skips k-means; the rows are then only a formality.
+                let rows = match centroids {
+                    Some(c) => std::borrow::Cow::Borrowed(c),
+                    None => training_rows(data, dz, n, train_size),
+                };
+                index.train(&rows).map_err(faiss_err)?;
                 index.add(data).map_err(faiss_err)?;
                 index.set_nprobe(config.nprobe.min(nlist) as u32);
                 Ok(KnnIndex::Ivf(index))

@@ -10,13 +10,13 @@
 #![deny(clippy::print_stdout, clippy::print_stderr)]
 
 mod config;
-mod index;
+pub mod index;
 mod state;
 
 use oodtool_sdk::{export_plugin, FitContext, PluginError, PluginInfo, Surrogate, Transitions};
 
-pub use config::{IndexKind, KnnConfig};
-use index::KnnIndex;
+pub use config::{IndexKind, KnnConfig, AUTO_IVF_FROM};
+pub use index::KnnIndex;
 
 pub struct KnnSurrogate {
     config: KnnConfig,
@@ -34,7 +34,12 @@ struct Fitted {
 }
 
 impl KnnSurrogate {
-    fn build(&mut self, dz: usize, reference: Vec<f32>) -> Result<(), PluginError> {
+    fn build(
+        &mut self,
+        dz: usize,
+        reference: Vec<f32>,
+        centroids: Option<&[f32]>,
+    ) -> Result<(), PluginError> {
         let n = reference.len() / dz.max(1);
         if n < self.config.k {
             return Err(PluginError::data(format!(
@@ -42,7 +47,7 @@ impl KnnSurrogate {
                 self.config.k
             )));
         }
-        let index = KnnIndex::build(&self.config, dz, n, &reference)?;
+        let index = KnnIndex::build_with(&self.config, dz, n, &reference, centroids)?;
         self.fitted = Some(Fitted {
             dz,
             reference,
@@ -92,7 +97,7 @@ impl Surrogate for KnnSurrogate {
         ctx: &mut FitContext<'_>,
     ) -> Result<(), PluginError> {
         ctx.progress(0, 1, "building index");
-        self.build(train.dz(), train.z_pred().to_vec())?;
+        self.build(train.dz(), train.z_pred().to_vec(), None)?;
         ctx.progress(1, 1, "index built");
         Ok(())
     }
@@ -153,12 +158,17 @@ impl Surrogate for KnnSurrogate {
             .fitted
             .as_ref()
             .ok_or_else(|| PluginError::state("nothing to save: not fitted"))?;
-        Ok(state::encode(fitted.dz, &fitted.reference))
+        let centroids = fitted.index.centroids()?;
+        Ok(state::encode(
+            fitted.dz,
+            centroids.as_deref(),
+            &fitted.reference,
+        ))
     }
 
     fn load(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
-        let (dz, reference) = state::decode(bytes)?;
-        self.build(dz, reference)
+        let s = state::decode(bytes)?;
+        self.build(s.dz, s.reference, s.centroids.as_deref())
     }
 }
 

@@ -60,10 +60,13 @@ fn flat_index_matches_brute_force() {
     }
 }
 
-#[test]
-fn ivf_index_round_trips_and_stays_close_to_exact() {
-    let mut rng = StdRng::seed_from_u64(9);
-    let (n, m, dz, du) = (4000, 100, 8, 1);
+/// Gaussian reference successors and queries (8 dimensions, 4000 and
+/// `m`) scored by `config` through a fit, save and reload; asserts that
+/// the scores are the brute-force ones (IVF made exact by probing every
+/// one of its 32 cells).
+fn exact_ivf_round_trip(seed: u64, m: usize, config: &str) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let (n, dz, du) = (4000, 8, 1);
     let (z, u, zp) = (
         gaussian(&mut rng, n * dz),
         gaussian(&mut rng, n * du),
@@ -76,18 +79,20 @@ fn ivf_index_round_trips_and_stays_close_to_exact() {
         gaussian(&mut rng, m * dz),
     );
     let queries = Transitions::new(m, dz, du, &qz, &qu, &qp).unwrap();
-    let rt = testing::check_roundtrip::<KnnSurrogate>(
-        r#"{"k": 10, "index": "ivf", "nlist": 32, "nprobe": 32}"#,
-        &train,
-        &queries,
-        0,
-    )
-    .unwrap();
-    // Probing every cell makes IVF exact.
+    let rt = testing::check_roundtrip::<KnnSurrogate>(config, &train, &queries, 0).unwrap();
     for i in 0..m {
         let want = brute_force(&zp, queries.z_pred_row(i), dz, 10);
         assert!((f64::from(rt.scores[i]) - want).abs() < 1e-4 * want.max(1.0));
     }
+}
+
+#[test]
+fn ivf_index_round_trips_and_stays_close_to_exact() {
+    exact_ivf_round_trip(
+        9,
+        100,
+        r#"{"k": 10, "index": "ivf", "nlist": 32, "nprobe": 32}"#,
+    );
 }
 
 #[test]
@@ -140,4 +145,98 @@ fn exclude_self_leaves_each_reference_point_out_of_its_own_neighbours() {
             rt.scores[i]
         );
     }
+}
+
+#[test]
+fn ivf_trained_on_a_sample_round_trips_and_a_too_small_sample_is_refused() {
+    // The saved state rebuilds the index from the same evenly spaced rows,
+    // so the reloaded scores are the fitted ones (check_roundtrip asserts it).
+    exact_ivf_round_trip(
+        11,
+        50,
+        r#"{"k": 10, "index": "ivf", "nlist": 32, "nprobe": 32, "train_size": 500}"#,
+    );
+    let v = vec![0.5f32; 4000 * 2];
+    let train = Transitions::new(4000, 2, 2, &v, &v, &v).unwrap();
+    let lib = testing::in_process::<KnnSurrogate>().unwrap();
+    let mut s = lib
+        .create(r#"{"index": "ivf", "nlist": 32, "train_size": 16}"#)
+        .unwrap();
+    let e = s.fit(&train, 0, &mut oodtool_sdk::NoProgress).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::Config);
+    assert!(e.message.contains("train_size"), "{e}");
+}
+
+#[test]
+fn auto_index_is_flat_below_its_threshold_and_ivf_trained_on_64_rows_a_cell_from_it() {
+    let score = |cfg: &str, n: usize, dz: usize, seed: u64| {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let zp = gaussian(&mut rng, n * dz);
+        let zeros = vec![0.0f32; n];
+        let train = Transitions::new(n, dz, 1, &zp, &zeros, &zp).unwrap();
+        let q = gaussian(&mut rng, 40 * dz);
+        let qu = vec![0.0f32; 40];
+        let queries = Transitions::new(40, dz, 1, &q, &qu, &q).unwrap();
+        testing::check_roundtrip::<KnnSurrogate>(cfg, &train, &queries, 0)
+            .unwrap()
+            .scores
+    };
+    let below = oodtool_knn::AUTO_IVF_FROM - 1;
+    assert_eq!(
+        score(r#"{"index": "auto"}"#, below, 2, 1),
+        score(r#"{"index": "flat"}"#, below, 2, 1)
+    );
+    let at = oodtool_knn::AUTO_IVF_FROM;
+    let nlist = ((at as f64).sqrt() * 4.0).round() as usize;
+    // One probe a query makes the IVF index visibly approximate.
+    let ivf = format!(
+        r#"{{"index": "ivf", "nprobe": 1, "train_size": {}}}"#,
+        64 * nlist
+    );
+    let auto = score(r#"{"index": "auto", "nprobe": 1}"#, at, 2, 2);
+    assert_eq!(auto, score(&ivf, at, 2, 2));
+    assert_ne!(auto, score(r#"{"index": "flat"}"#, at, 2, 2));
+}
+
+#[test]
+fn an_ivf_state_keeps_its_centroids_and_the_first_format_still_loads() {
+    let mut rng = StdRng::seed_from_u64(12);
+    let (n, m, dz) = (3000, 60, 4);
+    let zp = gaussian(&mut rng, n * dz);
+    let zeros = vec![0.0f32; n];
+    let train = Transitions::new(n, dz, 1, &zp, &zeros, &zp).unwrap();
+    let q = gaussian(&mut rng, m * dz);
+    let queries = Transitions::new(m, dz, 1, &q, &zeros[..m], &q).unwrap();
+    let lib = testing::in_process::<KnnSurrogate>().unwrap();
+    // One probe of 64 cells: a different index would score differently.
+    let cfg = r#"{"index": "ivf", "nlist": 64, "nprobe": 1}"#;
+    let scores = |s: &mut oodtool_sdk::SurrogateInstance| {
+        let mut out = vec![0.0f32; m];
+        s.score(&queries, &mut out).unwrap();
+        out
+    };
+    let mut fitted = lib.create(cfg).unwrap();
+    fitted.fit(&train, 0, &mut oodtool_sdk::NoProgress).unwrap();
+    let want = scores(&mut fitted);
+    let v2 = fitted.save().unwrap();
+    assert_eq!(&v2[..8], b"OODKNN02");
+    let count = u64::from_le_bytes(v2[16..24].try_into().unwrap()) as usize;
+    assert_eq!(count, 64);
+    let mut reloaded = lib.create(cfg).unwrap();
+    reloaded.load(&v2).unwrap();
+    assert_eq!(scores(&mut reloaded), want);
+    // The first format: the references alone, the index retrained.
+    let mut v1 = b"OODKNN01".to_vec();
+    v1.extend_from_slice(&v2[8..16]);
+    v1.extend_from_slice(&v2[24 + count * dz * 4..]);
+    let mut old = lib.create(cfg).unwrap();
+    old.load(&v1).unwrap();
+    assert_eq!(scores(&mut old), want);
+    // Centroids for another cell count than the config's are refused.
+    let mut other = lib
+        .create(r#"{"index": "ivf", "nlist": 32, "nprobe": 1}"#)
+        .unwrap();
+    let e = other.load(&v2).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::State);
+    assert!(e.message.contains("64 IVF centroids"), "{e}");
 }

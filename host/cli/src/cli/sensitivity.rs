@@ -2,7 +2,9 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use oodtool::detectability::{self, DetectabilityReport};
-use oodtool::world_model::sensitivity::{check, Method, Quantiles, Request, SupportSpace};
+use oodtool::world_model::sensitivity::{
+    check, Method, Quantiles, Request, SupportIndex, SupportSpace,
+};
 use oodtool::world_model::{Bundle, BundleOptions};
 use oodtool::{Detector, TransitionSet};
 
@@ -57,6 +59,12 @@ pub struct SensitivityArgs {
     /// scores), z, or (z, u).
     #[arg(long, value_enum, default_value_t = SpaceArg::ZPred)]
     pub support_space: SpaceArg,
+    /// The kNN plugin's index for that ranking: exact (flat), IVF, or auto
+    /// (flat below 250000 samples, IVF from there on). Except with flat,
+    /// 1000 evenly spaced samples are also scored by exact search, and the
+    /// report gives the share whose score the index got exactly.
+    #[arg(long, value_enum, default_value_t = IndexArg::Auto)]
+    pub support_index: IndexArg,
     /// An integer per-sample key of the data (e.g. near/far): report the
     /// high-support set's share of each value.
     #[arg(long, value_name = "KEY")]
@@ -105,6 +113,13 @@ pub struct SensitivityArgs {
 pub enum MethodArg {
     Exact,
     Hutchinson,
+    Auto,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum IndexArg {
+    Flat,
+    Ivf,
     Auto,
 }
 
@@ -164,6 +179,11 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
             SpaceArg::ZPred => SupportSpace::ZPred,
             SpaceArg::Z => SupportSpace::Z,
             SpaceArg::Zu => SupportSpace::Zu,
+        },
+        support_index: match args.support_index {
+            IndexArg::Flat => SupportIndex::Flat,
+            IndexArg::Ivf => SupportIndex::Ivf,
+            IndexArg::Auto => SupportIndex::Auto,
         },
         check_jvp: args.check_jvp,
         tolerance: args.tolerance,
@@ -226,6 +246,16 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
             report.k,
             report.support_space
         );
+        if let Some(c) = &report.support_check {
+            println!(
+                "support ranked by the kNN plugin with index = {}: of {} evenly spaced samples also scored by exact search, {:.1}% got the exact kNN score; the others' excess: median {:.2}%, max {:.2}%",
+                format!("{:?}", c.index).to_lowercase(),
+                c.rows,
+                100.0 * c.exact_share,
+                100.0 * c.median_excess.max(0.0),
+                100.0 * c.max_excess.max(0.0)
+            );
+        }
         line("norm, all samples", &report.norm_all);
         line("norm, high-support", &report.norm_high_support);
         line("scale-free, all", &report.scale_free_all);

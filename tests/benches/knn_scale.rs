@@ -1,0 +1,306 @@
+//! kNN at scale: the knn plugin's flat index against IVF on large reference
+//! sets, on this machine, side by side in one run.
+//!
+//! Data (pinned here): a seeded mixture of 1000 Gaussian clusters (centres
+//! N(0, 4I), per-dimension standard deviations uniform in [0.3, 1.0]) with
+//! 1M references at Dz = 64 and 200k at Dz = 1536 (a DreamerV3 latent), and,
+//! when `OODTOOL_KNN_DUBINS` names an encoded transitions file (`make bench`
+//! makes one), its `z_pred` rows as a real set. The 1024 queries are held out
+//! of the references (the mixture's last rows; every 16th Dubins row).
+//!
+//! Per index: build time and the resident memory it added; per IVF probe
+//! count: recall@20 against flat on every query, and the time of a search
+//! at batch 64 and 1024 as a ratio to flat's, interleaved round by round,
+//! median with a bootstrap interval. Then the detector itself, through the
+//! real plugin and the loader: fit time, state size, save and load (which
+//! rebuilds the index). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set only.
+
+use std::time::Instant;
+
+use oodtool_knn::{IndexKind, KnnConfig, KnnIndex};
+use oodtool_sdk::NoProgress;
+use oodtool_tests::stats::{median, ratio_interval};
+use oodtool_tests::{profile_dir, registry_in, Set};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+const K: usize = 20;
+const QUERIES: usize = 1024;
+const ROUNDS: usize = 7;
+const CLUSTERS: usize = 1000;
+
+struct Data {
+    label: String,
+    dz: usize,
+    refs: Vec<f32>,
+    queries: Vec<f32>,
+}
+
+impl Data {
+    fn n(&self) -> usize {
+        self.refs.len() / self.dz
+    }
+}
+
+fn mixture(n: usize, dz: usize, seed: u64) -> Data {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let centres: Vec<f32> = (0..CLUSTERS * dz)
+        .map(|_| 2.0 * rng.sample::<f32, _>(StandardNormal))
+        .collect();
+    let stds: Vec<f32> = (0..CLUSTERS * dz)
+        .map(|_| rng.gen_range(0.3f32..1.0))
+        .collect();
+    let mut rows = Vec::with_capacity((n + QUERIES) * dz);
+    for _ in 0..n + QUERIES {
+        let c = rng.gen_range(0..CLUSTERS) * dz;
+        for j in 0..dz {
+            rows.push(centres[c + j] + stds[c + j] * rng.sample::<f32, _>(StandardNormal));
+        }
+    }
+    let queries = rows.split_off(n * dz);
+    Data {
+        label: format!("mixture {}k x {dz}", n / 1000),
+        dz,
+        refs: rows,
+        queries,
+    }
+}
+
+/// The encoded Dubins transitions' successors: every 16th row a query.
+fn dubins(path: &str) -> Option<Data> {
+    let set = oodtool::TransitionSet::load(std::path::Path::new(path))
+        .map_err(|e| eprintln!("OODTOOL_KNN_DUBINS: {e}"))
+        .ok()?;
+    let dz = set.dz;
+    let (mut refs, mut queries) = (Vec::new(), Vec::new());
+    for (i, row) in set.z_pred.chunks_exact(dz).enumerate() {
+        if i % 16 == 0 && queries.len() < QUERIES * dz {
+            queries.extend_from_slice(row);
+        } else {
+            refs.extend_from_slice(row);
+        }
+    }
+    Some(Data {
+        label: format!("Dubins latents {}k x {dz}", refs.len() / dz / 1000),
+        dz,
+        refs,
+        queries,
+    })
+}
+
+fn resident_bytes() -> u64 {
+    let statm = std::fs::read_to_string("/proc/self/statm").unwrap_or_default();
+    let pages: u64 = statm
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    pages * 4096
+}
+
+fn config(index: IndexKind, nlist: usize, train_size: usize) -> KnnConfig {
+    KnnConfig {
+        k: K,
+        index,
+        nlist,
+        train_size,
+        ..KnnConfig::default()
+    }
+}
+
+struct Built {
+    index: KnnIndex,
+    seconds: f64,
+    bytes: u64,
+}
+
+fn build(data: &Data, cfg: &KnnConfig) -> Built {
+    let before = resident_bytes();
+    let t = Instant::now();
+    let index = KnnIndex::build(cfg, data.dz, data.n(), &data.refs).expect("index builds");
+    Built {
+        seconds: t.elapsed().as_secs_f64(),
+        bytes: resident_bytes().saturating_sub(before),
+        index,
+    }
+}
+
+fn search(index: &mut KnnIndex, queries: &[f32]) -> (Vec<f32>, Vec<i64>) {
+    let (mut d, mut l) = (Vec::new(), Vec::new());
+    index.search(queries, K, 0, &mut d, &mut l).expect("search");
+    (d, l)
+}
+
+fn recall(exact: &[i64], approx: &[i64]) -> f64 {
+    let mut hit = 0usize;
+    for (e, a) in exact.chunks_exact(K).zip(approx.chunks_exact(K)) {
+        hit += a.iter().filter(|x| **x >= 0 && e.contains(x)).count();
+    }
+    hit as f64 / exact.len() as f64
+}
+
+fn timed(index: &mut KnnIndex, queries: &[f32]) -> f64 {
+    let t = Instant::now();
+    search(index, queries);
+    t.elapsed().as_secs_f64()
+}
+
+/// Seconds of flat and of each probe count at one batch size, round by
+/// round, each round on the next slice of the queries.
+fn rounds(
+    flat: &mut KnnIndex,
+    ivf: &mut KnnIndex,
+    probes: &[usize],
+    data: &Data,
+    batch: usize,
+) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let (mut f, mut p) = (Vec::new(), vec![Vec::new(); probes.len()]);
+    let slices = QUERIES / batch;
+    for r in 0..ROUNDS {
+        let s = r % slices;
+        let q = &data.queries[s * batch * data.dz..(s + 1) * batch * data.dz];
+        f.push(timed(flat, q));
+        for (j, &np) in probes.iter().enumerate() {
+            set_nprobe(ivf, np);
+            p[j].push(timed(ivf, q));
+        }
+    }
+    (f, p)
+}
+
+fn set_nprobe(index: &mut KnnIndex, nprobe: usize) {
+    if let KnnIndex::Ivf(i) = index {
+        i.set_nprobe(nprobe as u32);
+    }
+}
+
+fn mb(bytes: u64) -> f64 {
+    bytes as f64 / 1e6
+}
+
+fn study(data: &Data, nlists: &[usize], probes: &[usize]) {
+    println!(
+        "\n## {} ({} queries held out)",
+        data.label,
+        data.queries.len() / data.dz
+    );
+    let mut flat = build(data, &config(IndexKind::Flat, 0, 0));
+    println!(
+        "flat: build {:.2} s, +{:.0} MB resident",
+        flat.seconds,
+        mb(flat.bytes)
+    );
+    let (_, exact) = search(&mut flat.index, &data.queries);
+    for &nlist in nlists {
+        let train = (64 * nlist).min(data.n());
+        let mut ivf = build(data, &config(IndexKind::Ivf, nlist, train));
+        println!(
+            "ivf nlist {nlist} (k-means on {train} rows): build {:.2} s, +{:.0} MB resident",
+            ivf.seconds,
+            mb(ivf.bytes)
+        );
+        let recalls: Vec<f64> = probes
+            .iter()
+            .map(|&np| {
+                set_nprobe(&mut ivf.index, np);
+                recall(&exact, &search(&mut ivf.index, &data.queries).1)
+            })
+            .collect();
+        let (f64s, p64) = rounds(&mut flat.index, &mut ivf.index, probes, data, 64);
+        let (f1k, p1k) = rounds(
+            &mut flat.index,
+            &mut ivf.index,
+            probes,
+            data,
+            1024.min(QUERIES),
+        );
+        println!(
+            "| nprobe | recall@20 | batch 64: flat | IVF / flat | batch 1024: flat | IVF / flat |"
+        );
+        println!("|---|---|---|---|---|---|");
+        for (j, &np) in probes.iter().enumerate() {
+            let (lo64, hi64) = ratio_interval(&p64[j], &f64s);
+            let (lo1k, hi1k) = ratio_interval(&p1k[j], &f1k);
+            println!(
+                "| {np} | {:.4} | {:.2} ms | {:.3} [{lo64:.3}, {hi64:.3}] | {:.1} ms | {:.3} [{lo1k:.3}, {hi1k:.3}] |",
+                recalls[j],
+                1e3 * median(&f64s),
+                median(&p64[j]) / median(&f64s),
+                1e3 * median(&f1k),
+                median(&p1k[j]) / median(&f1k),
+            );
+        }
+    }
+}
+
+/// The detector through the real plugin: fit, state size, save, load.
+fn detector(data: &Data, json: &str) {
+    let registry = registry_in(&[profile_dir()]);
+    let lib = registry
+        .get("knn")
+        .expect("the knn plugin is built (make bench builds it)");
+    let n = data.n();
+    let set = Set {
+        n,
+        dz: data.dz,
+        du: 1,
+        z: data.refs.clone(),
+        u: vec![0.0; n],
+        z_pred: data.refs.clone(),
+    };
+    let mut d = lib.create(json).expect("config");
+    let t = Instant::now();
+    d.fit(&set.view(), 0, &mut NoProgress).expect("fit");
+    let fit = t.elapsed().as_secs_f64();
+    drop(set);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("state.bin");
+    let t = Instant::now();
+    std::fs::write(&path, d.save().expect("save")).unwrap();
+    let save = t.elapsed().as_secs_f64();
+    let size = std::fs::metadata(&path).unwrap().len();
+    drop(d);
+    let t = Instant::now();
+    let bytes = std::fs::read(&path).unwrap();
+    let mut again = lib.create(json).expect("config");
+    again.load(&bytes).expect("load");
+    let load = t.elapsed().as_secs_f64();
+    println!(
+        "detector {json}: fit {fit:.2} s, state {:.0} MB, save {save:.2} s, load {load:.2} s",
+        mb(size)
+    );
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    let small = std::env::var("OODTOOL_KNN_SCALE").is_ok_and(|v| v == "small");
+    let probes = [4usize, 8, 16, 32, 64];
+    println!("# kNN at scale (k = {K}, {ROUNDS} interleaved rounds)");
+    if small {
+        let data = mixture(100_000, 64, 1);
+        study(&data, &[256, 1024], &probes);
+        detector(
+            &data,
+            r#"{"index": "ivf", "nlist": 1024, "train_size": 65536}"#,
+        );
+        return;
+    }
+    let data = mixture(1_000_000, 64, 1);
+    study(&data, &[1024, 4096], &probes);
+    detector(&data, r#"{"index": "flat"}"#);
+    detector(
+        &data,
+        r#"{"index": "ivf", "nlist": 4096, "train_size": 262144}"#,
+    );
+    drop(data);
+    if let Ok(path) = std::env::var("OODTOOL_KNN_DUBINS") {
+        if let Some(data) = dubins(&path) {
+            let nlist = ((data.n() as f64).sqrt() * 4.0) as usize;
+            study(&data, &[nlist], &probes);
+        }
+    }
+    let wide = mixture(200_000, 1536, 2);
+    study(&wide, &[1024], &probes);
+}
