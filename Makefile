@@ -125,7 +125,7 @@ install-capi: deps
 # bench's real set: 4000 Dubins episodes (82k training transitions)
 # encoded by lam10_zu4.
 KNN_DUBINS := target/bench-data/dubins_latents.npz
-$(KNN_DUBINS): build
+$(KNN_DUBINS): | build
 	$(DUBINS) generate --out target/bench-data/dubins --seed 7 --episodes 4000
 	$(OODTOOL) encode --model $(LAM) --obs target/bench-data/dubins/train.npz --out $@
 

@@ -95,7 +95,7 @@ def _first_line(e):
 
 def _example(tail, dtype, rng, batch):
     """A random batch for one input: uint8 pixels or standard normals."""
-    if dtype == np.uint8:
+    if np.dtype(dtype) == np.uint8:
         return rng.integers(0, 256, size=(batch,) + tail, dtype=np.uint8)
     return rng.standard_normal((batch,) + tail).astype(np.float32)
 
@@ -149,7 +149,7 @@ def _jax_inputs(specs):
     pairs, fixed = [], None
     for spec in specs:
         shape = tuple(spec.shape) if hasattr(spec, "dtype") else tuple(spec)
-        pairs.append((shape[1:], np.uint8 if hasattr(spec, "dtype") else np.float32))
+        pairs.append((shape[1:], np.dtype(spec.dtype) if hasattr(spec, "dtype") else np.dtype(np.float32)))
         if isinstance(shape[0], int):
             fixed = shape[0]
     return pairs, ((fixed,) if fixed is not None else (3, 1))
@@ -298,40 +298,63 @@ def export_torch_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du,
 
 
 def _strip_trace_metadata(path):
-    """Drops the exporter's per-node metadata (source stack traces with the
-    exporting machine's file paths, FX node dumps), so that the graph is the
-    same wherever it was exported from."""
+    """Drops the exporter's `pkg.torch.*` metadata (source stack traces with
+    the exporting machine's file paths, FX node dumps, export signatures)
+    from every node, function, value and initializer, so that the graph is
+    the same wherever it was exported from. Module scope names (the
+    `namespace` entries) stay."""
     import onnx
 
     model = onnx.load(path)
 
-    def clean(graph):
-        for node in graph.node:
-            keep = [p for p in node.metadata_props if not p.key.startswith("pkg.torch.")]
-            del node.metadata_props[:]
-            node.metadata_props.extend(keep)
+    def keep(props):
+        kept = [p for p in props if not p.key.startswith("pkg.torch.")]
+        del props[:]
+        props.extend(kept)
+
+    def clean_nodes(nodes):
+        for node in nodes:
+            keep(node.metadata_props)
             node.doc_string = ""
             for attr in node.attribute:
                 if attr.type == onnx.AttributeProto.GRAPH:
-                    clean(attr.g)
+                    clean_graph(attr.g)
                 for g in attr.graphs:
-                    clean(g)
+                    clean_graph(g)
 
-    clean(model.graph)
+    def clean_graph(graph):
+        keep(graph.metadata_props)
+        for values in (graph.input, graph.output, graph.value_info, graph.initializer):
+            for v in values:
+                keep(v.metadata_props)
+        clean_nodes(graph.node)
+
+    keep(model.metadata_props)
+    clean_graph(model.graph)
     for fn in model.functions:
-        for node in fn.node:
-            del node.metadata_props[:]
+        keep(fn.metadata_props)
+        clean_nodes(fn.node)
     onnx.save(model, path)
 
 
 def _save_torch(module, inputs, input_names, output_names, path):
-    import logging
-    import warnings
-
+    """Exports `module` in eval mode and checks the graph; the module's own
+    mode is restored afterwards, so a training loop can export mid-run."""
     import torch
 
     graph = os.path.basename(path)
-    module = module.eval()
+    was_training = module.training
+    module.eval()
+    try:
+        _export_torch(module, inputs, input_names, output_names, path, graph, torch)
+    finally:
+        module.train(was_training)
+
+
+def _export_torch(module, inputs, input_names, output_names, path, graph, torch):
+    import logging
+    import warnings
+
     example = tuple(torch.from_numpy(_example(tail, dtype, np.random.default_rng(1), 3)) for tail, dtype in inputs)
     batch = torch.export.Dim("batch", min=1)
     # The exporter logs each step and every torchvision op it skips; an

@@ -55,6 +55,12 @@ def test_a_good_export_is_checked_and_written_without_a_jvp_graph(tmp_path):
     assert not (tmp_path / "good.export-tmp").exists()
 
 
+def test_the_modules_keep_their_training_mode(tmp_path):
+    dyn = Dynamics().train()
+    export(str(tmp_path / "b"), dyn)
+    assert dyn.training
+
+
 def test_a_forward_that_fixes_the_batch_is_refused_with_the_way_out(tmp_path):
     out = tmp_path / "fixed"
     with pytest.raises(ExportError) as e:

@@ -8,12 +8,13 @@
 //! makes one), its `z_pred` rows as a real set. The 1024 queries are held out
 //! of the references (the mixture's last rows; every 16th Dubins row).
 //!
-//! Per index: build time and the resident memory it added; per IVF probe
+//! Per index: build time and the memory it holds; per IVF probe
 //! count: recall@20 against flat on every query, and the time of a search
 //! at batch 64 and 1024 as a ratio to flat's, interleaved round by round,
 //! median with a bootstrap interval. Then the detector itself, through the
 //! real plugin and the loader: fit time, state size, save and load (which
-//! rebuilds the index). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set only.
+//! rebuilds a flat index, and assigns an IVF index's references to its saved
+//! centroids). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set only.
 
 use std::time::Instant;
 
@@ -88,14 +89,16 @@ fn dubins(path: &str) -> Option<Data> {
     })
 }
 
-fn resident_bytes() -> u64 {
-    let statm = std::fs::read_to_string("/proc/self/statm").unwrap_or_default();
-    let pages: u64 = statm
-        .split_whitespace()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    pages * 4096
+/// What the index itself holds: flat keeps [y, -||y||^2 / 2] rows; IVF
+/// keeps the rows, their 8-byte ids and the centroids. (Resident-memory
+/// deltas mislead here: each build reuses the pages the previous index
+/// freed.)
+fn index_bytes(n: usize, dz: usize, nlist: Option<usize>) -> u64 {
+    let bytes = match nlist {
+        None => n * (dz + 1) * 4,
+        Some(c) => n * dz * 4 + n * 8 + c * dz * 4,
+    };
+    bytes as u64
 }
 
 fn config(index: IndexKind, nlist: usize, train_size: usize) -> KnnConfig {
@@ -115,12 +118,12 @@ struct Built {
 }
 
 fn build(data: &Data, cfg: &KnnConfig) -> Built {
-    let before = resident_bytes();
     let t = Instant::now();
     let index = KnnIndex::build(cfg, data.dz, data.n(), &data.refs).expect("index builds");
+    let nlist = (cfg.index == IndexKind::Ivf).then_some(cfg.nlist);
     Built {
         seconds: t.elapsed().as_secs_f64(),
-        bytes: resident_bytes().saturating_sub(before),
+        bytes: index_bytes(data.n(), data.dz, nlist),
         index,
     }
 }
@@ -186,7 +189,7 @@ fn study(data: &Data, nlists: &[usize], probes: &[usize]) {
     );
     let mut flat = build(data, &config(IndexKind::Flat, 0, 0));
     println!(
-        "flat: build {:.2} s, +{:.0} MB resident",
+        "flat: build {:.2} s, holds {:.0} MB",
         flat.seconds,
         mb(flat.bytes)
     );
@@ -195,7 +198,7 @@ fn study(data: &Data, nlists: &[usize], probes: &[usize]) {
         let train = (64 * nlist).min(data.n());
         let mut ivf = build(data, &config(IndexKind::Ivf, nlist, train));
         println!(
-            "ivf nlist {nlist} (k-means on {train} rows): build {:.2} s, +{:.0} MB resident",
+            "ivf nlist {nlist} (k-means on {train} rows): build {:.2} s, holds {:.0} MB",
             ivf.seconds,
             mb(ivf.bytes)
         );

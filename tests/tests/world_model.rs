@@ -809,12 +809,13 @@ fn an_ivf_support_ranking_reports_how_often_it_got_the_exact_score() {
     };
     let (flat, flat_s) = run("mlp", &set, &req(SupportIndex::Flat));
     assert!(flat.support_check.is_none());
-    // Below the plugin's threshold, auto is the flat search.
-    let (_, auto_s) = run("mlp", &set, &req(SupportIndex::Auto));
+    // Below the plugin's threshold, auto is the flat search, unchecked.
+    let (auto, auto_s) = run("mlp", &set, &req(SupportIndex::Auto));
     assert_eq!(auto_s.knn_score, flat_s.knn_score);
+    assert!(auto.support_check.is_none());
     let (ivf, ivf_s) = run("mlp", &set, &req(SupportIndex::Ivf));
     let c = ivf.support_check.expect("an IVF ranking is checked");
-    assert_eq!((c.index, c.rows), (SupportIndex::Ivf, 1000));
+    assert_eq!((c.requested, c.rows), (SupportIndex::Ivf, 1000));
     // The check's share, recomputed by brute force on the same rows.
     let exact = (0..1000)
         .map(|r| r * 5000 / 1000)

@@ -36,8 +36,9 @@ pub enum SupportSpace {
     Zu,
 }
 
-/// The kNN plugin's index for ranking the support: exact, IVF, or the
-/// plugin's `auto` (flat below 250k samples, IVF from there on).
+/// The kNN plugin's index for ranking the support: exact, IVF, or `auto`
+/// (flat below [`AUTO_IVF_FROM`] samples, the plugin's `auto` IVF from
+/// there on).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SupportIndex {
@@ -46,23 +47,29 @@ pub enum SupportIndex {
     Auto,
 }
 
+/// The knn plugin's own switch to IVF under `index = "auto"`
+/// (`oodtool_knn::AUTO_IVF_FROM`; the host does not link plugins).
+pub const AUTO_IVF_FROM: usize = 250_000;
+
 impl SupportIndex {
-    fn name(self) -> &'static str {
+    /// Flat or Ivf for `n` samples.
+    pub fn resolve(self, n: usize) -> SupportIndex {
         match self {
-            SupportIndex::Flat => "flat",
-            SupportIndex::Ivf => "ivf",
-            SupportIndex::Auto => "auto",
+            SupportIndex::Auto if n < AUTO_IVF_FROM => SupportIndex::Flat,
+            SupportIndex::Auto => SupportIndex::Ivf,
+            other => other,
         }
     }
 }
 
-/// How an approximate support ranking compares with exact search, on
-/// evenly spaced sampled rows: the share whose kNN score is the exact one
-/// (all k neighbours found), and the median and largest relative excess of
-/// the others' scores (0 when there are none).
+/// How an IVF support ranking compares with exact search, on evenly
+/// spaced sampled rows: the share whose kNN score is the exact one (all k
+/// neighbours found), and the median and largest relative excess of the
+/// others' scores (0 when there are none).
 #[derive(Debug, Clone, Serialize)]
 pub struct SupportCheck {
-    pub index: SupportIndex,
+    /// The index asked for (ivf, or auto that chose IVF).
+    pub requested: SupportIndex,
     pub rows: usize,
     pub exact_share: f64,
     pub median_excess: f64,
@@ -71,6 +78,9 @@ pub struct SupportCheck {
 
 /// Sampled rows the approximate ranking is checked on.
 const SUPPORT_CHECK_ROWS: usize = 1000;
+
+/// The knn plugin's largest k (FAISS's limit).
+const MAX_CHECK_K: usize = 2048;
 
 #[derive(Debug, Clone)]
 pub struct Request {
@@ -160,8 +170,8 @@ pub struct SensitivityReport {
     /// "jvp graph" or "finite differences".
     pub derivative: String,
     pub support_space: SupportSpace,
-    /// With an index other than flat: the ranking's kNN scores against
-    /// exact search on sampled rows.
+    /// With an IVF ranking: its kNN scores against exact search on sampled
+    /// rows.
     pub support_check: Option<SupportCheck>,
     pub k: usize,
     pub beta: f64,
@@ -468,16 +478,22 @@ fn knn_scores(
             .map_err(|e| Error::plugin("knn", e))?;
         Ok(knn)
     };
-    // The plugin's own score, each sample left out of its neighbours.
-    let mut knn = fitted(format!(
-        "{{\"k\": {k}, \"exclude_self\": true, \"index\": \"{}\"}}",
-        index.name()
-    ))?;
+    // The plugin's own score, each sample left out of its neighbours. A flat
+    // ranking sends no index key, as before IVF was offered here.
+    let ivf = index.resolve(n) == SupportIndex::Ivf;
+    let index_key = match (ivf, index) {
+        (false, _) => "",
+        (true, SupportIndex::Auto) => ", \"index\": \"auto\"",
+        (true, _) => ", \"index\": \"ivf\"",
+    };
+    let mut knn = fitted(format!("{{\"k\": {k}, \"exclude_self\": true{index_key}}}"))?;
     let mut scores = vec![0.0f32; n];
     knn.score(&view, &mut scores)
         .map_err(|e| Error::plugin("knn", e))?;
     drop(knn);
-    if index == SupportIndex::Flat {
+    // The exact pass below needs k + 1 neighbours, one more than the
+    // plugin's largest k allows at k = 2048.
+    if !ivf || k + 1 > MAX_CHECK_K {
         return Ok((scores, None));
     }
     // Exact scores of sampled rows: their k + 1 nearest include the row
@@ -518,7 +534,7 @@ fn knn_scores(
     excess.retain(|x| x.abs() > 1e-4);
     excess.sort_by(f64::total_cmp);
     let check = SupportCheck {
-        index,
+        requested: index,
         rows,
         exact_share,
         median_excess: excess.get(excess.len() / 2).copied().unwrap_or(0.0),

@@ -16,15 +16,17 @@ pub enum IndexKind {
     Auto,
 }
 
-/// Where `index = "auto"` switches to IVF. On this project's 2-core
-/// reference machine (tests/BENCHMARKS.md) a flat search of a 64-candidate
-/// filter step takes 16 ms over 100k references of Dz = 64 and 0.8 s over
-/// 1M, beyond a 10 Hz loop, where IVF with the defaults keeps recall@20 at
-/// 1.0 in a 30th of the time.
+/// Where `index = "auto"` switches to IVF. In tests/BENCHMARKS.md (kNN at
+/// scale, both cores) a flat search of 64 queries took 0.5-0.95 s over 1M
+/// references of Dz = 64, beyond a 10 Hz loop, and IVF with the default
+/// cells and probes 1/50-1/77 of that at recall@20 1.0; over 82k encoded
+/// Dubins latents flat took a few milliseconds to tens of them.
 pub const AUTO_IVF_FROM: usize = 250_000;
 
-/// k-means rows per IVF cell when `index = "auto"` picks IVF: FAISS's own
-/// sample (256 per cell) trains 4 times longer for the same recall at 1M.
+/// k-means rows per IVF cell when `index = "auto"` picks IVF. FAISS's own
+/// sample keeps up to 256 per cell, which at 1M references and 4000 cells
+/// is every row; 64 per cell trained 4096 cells in 36 s there and found
+/// every neighbour with the default probes.
 pub const AUTO_TRAIN_PER_CELL: usize = 64;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,7 +38,8 @@ pub struct KnnConfig {
     pub nlist: usize,
     pub nprobe: usize,
     /// Rows the IVF quantizer's k-means trains on, evenly spaced over the
-    /// reference set; 0 leaves it to FAISS (at most 256 per cell).
+    /// reference set, at least 39 per cell; 0 leaves it to FAISS (at most
+    /// 256 per cell), or to `auto`'s 64 per cell.
     pub train_size: usize,
     /// Query i is reference transition i (scoring the training set itself):
     /// leave it out of its own neighbours.
@@ -104,7 +107,7 @@ impl KnnConfig {
                 "train_size",
                 "integer",
                 "0",
-                "rows the IVF k-means trains on, evenly spaced (0: FAISS's sample, at most 256 per cell)",
+                "rows the IVF k-means trains on, evenly spaced, at least 39 per cell (0: FAISS's sample of at most 256 per cell; 64 per cell under auto)",
             ),
             ConfigKey::new(
                 "exclude_self",

@@ -22,6 +22,9 @@ pub enum KnnIndex {
     Ivf(IVFFlatIndexImpl),
 }
 
+/// FAISS's `min_points_per_centroid`.
+const MIN_ROWS_PER_CELL: usize = 39;
+
 /// IVF cells: `nlist`, or about 4 sqrt(n) when it is 0.
 fn cells(nlist: usize, n: usize) -> usize {
     if nlist == 0 {
@@ -178,6 +181,11 @@ impl KnnIndex {
             }
             kind => (kind, config.train_size),
         };
+        if centroids.is_some() && kind == IndexKind::Flat {
+            return Err(PluginError::state(
+                "the state holds IVF centroids, but the config builds a flat index",
+            ));
+        }
         match kind {
             IndexKind::Flat => {
                 let mut index = FlatIndexImpl::new_ip(d + 1).map_err(faiss_err)?;
@@ -199,10 +207,14 @@ impl KnnIndex {
                         format!("{nlist} cells for {n} reference transitions; use fewer cells"),
                     ));
                 }
-                if train_size > 0 && train_size < nlist.min(n) {
+                // Below this FAISS's k-means writes a warning to stderr.
+                if train_size > 0 && train_size < n && train_size < MIN_ROWS_PER_CELL * nlist {
                     return Err(PluginError::config(
                         "train_size",
-                        format!("{train_size} training rows for {nlist} cells; k-means needs at least one per cell"),
+                        format!(
+                            "{train_size} training rows for {nlist} cells; k-means needs at least {MIN_ROWS_PER_CELL} per cell ({})",
+                            MIN_ROWS_PER_CELL * nlist
+                        ),
                     ));
                 }
                 let mut quantizer = FlatIndexImpl::new_l2(d).map_err(faiss_err)?;

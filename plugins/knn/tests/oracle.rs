@@ -147,21 +147,34 @@ fn exclude_self_leaves_each_reference_point_out_of_its_own_neighbours() {
     }
 }
 
+/// Scores of 40 Gaussian queries against `n` Gaussian references of
+/// `dz` dimensions under `cfg`, through a fit, save and reload (which
+/// check_roundtrip asserts give the same scores).
+fn roundtrip_scores(cfg: &str, n: usize, dz: usize, seed: u64) -> Vec<f32> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let zp = gaussian(&mut rng, n * dz);
+    let zeros = vec![0.0f32; n];
+    let train = Transitions::new(n, dz, 1, &zp, &zeros, &zp).unwrap();
+    let q = gaussian(&mut rng, 40 * dz);
+    let queries = Transitions::new(40, dz, 1, &q, &zeros[..40], &q).unwrap();
+    testing::check_roundtrip::<KnnSurrogate>(cfg, &train, &queries, 0)
+        .unwrap()
+        .scores
+}
+
 #[test]
 fn ivf_trained_on_a_sample_round_trips_and_a_too_small_sample_is_refused() {
-    // The saved state rebuilds the index from the same evenly spaced rows,
-    // so the reloaded scores are the fitted ones (check_roundtrip asserts it).
-    exact_ivf_round_trip(
-        11,
-        50,
-        r#"{"k": 10, "index": "ivf", "nlist": 32, "nprobe": 32, "train_size": 500}"#,
-    );
+    // One probe a query: the scores show which centroids k-means found.
+    let cfg = |train: usize| {
+        format!(r#"{{"index": "ivf", "nlist": 32, "nprobe": 1, "train_size": {train}}}"#)
+    };
+    let all = roundtrip_scores(&cfg(0), 4000, 8, 11);
+    assert_eq!(roundtrip_scores(&cfg(4000), 4000, 8, 11), all);
+    assert_ne!(roundtrip_scores(&cfg(39 * 32), 4000, 8, 11), all);
     let v = vec![0.5f32; 4000 * 2];
     let train = Transitions::new(4000, 2, 2, &v, &v, &v).unwrap();
     let lib = testing::in_process::<KnnSurrogate>().unwrap();
-    let mut s = lib
-        .create(r#"{"index": "ivf", "nlist": 32, "train_size": 16}"#)
-        .unwrap();
+    let mut s = lib.create(&cfg(39 * 32 - 1)).unwrap();
     let e = s.fit(&train, 0, &mut oodtool_sdk::NoProgress).unwrap_err();
     assert_eq!(e.kind, ErrorKind::Config);
     assert!(e.message.contains("train_size"), "{e}");
@@ -169,18 +182,7 @@ fn ivf_trained_on_a_sample_round_trips_and_a_too_small_sample_is_refused() {
 
 #[test]
 fn auto_index_is_flat_below_its_threshold_and_ivf_trained_on_64_rows_a_cell_from_it() {
-    let score = |cfg: &str, n: usize, dz: usize, seed: u64| {
-        let mut rng = StdRng::seed_from_u64(seed);
-        let zp = gaussian(&mut rng, n * dz);
-        let zeros = vec![0.0f32; n];
-        let train = Transitions::new(n, dz, 1, &zp, &zeros, &zp).unwrap();
-        let q = gaussian(&mut rng, 40 * dz);
-        let qu = vec![0.0f32; 40];
-        let queries = Transitions::new(40, dz, 1, &q, &qu, &q).unwrap();
-        testing::check_roundtrip::<KnnSurrogate>(cfg, &train, &queries, 0)
-            .unwrap()
-            .scores
-    };
+    let score = roundtrip_scores;
     let below = oodtool_knn::AUTO_IVF_FROM - 1;
     assert_eq!(
         score(r#"{"index": "auto"}"#, below, 2, 1),
@@ -199,7 +201,7 @@ fn auto_index_is_flat_below_its_threshold_and_ivf_trained_on_64_rows_a_cell_from
 }
 
 #[test]
-fn an_ivf_state_keeps_its_centroids_and_the_first_format_still_loads() {
+fn an_ivf_state_keeps_its_centroids_a_reload_uses_them_and_the_first_format_still_loads() {
     let mut rng = StdRng::seed_from_u64(12);
     let (n, m, dz) = (3000, 60, 4);
     let zp = gaussian(&mut rng, n * dz);
@@ -239,4 +241,29 @@ fn an_ivf_state_keeps_its_centroids_and_the_first_format_still_loads() {
     let e = other.load(&v2).unwrap_err();
     assert_eq!(e.kind, ErrorKind::State);
     assert!(e.message.contains("64 IVF centroids"), "{e}");
+    let e = lib
+        .create(r#"{"index": "flat"}"#)
+        .unwrap()
+        .load(&v2)
+        .unwrap_err();
+    assert!(e.message.contains("flat"), "{e}");
+    // A reload uses the saved centroids rather than training again: with
+    // every centroid but the first moved far away, all references fall in
+    // its cell, one probe finds every neighbour, and the scores become
+    // exact, which k-means run again would not give.
+    let mut moved = v2.clone();
+    for c in 1..count {
+        for j in 0..dz {
+            let at = 24 + (c * dz + j) * 4;
+            moved[at..at + 4].copy_from_slice(&1e6f32.to_le_bytes());
+        }
+    }
+    let mut far = lib.create(cfg).unwrap();
+    far.load(&moved).unwrap();
+    let exact = scores(&mut far);
+    assert_ne!(exact, want);
+    for (i, got) in exact.iter().enumerate() {
+        let brute = brute_force(&zp, queries.z_pred_row(i), dz, 20);
+        assert!((f64::from(*got) - brute).abs() < 1e-4 * brute.max(1.0));
+    }
 }

@@ -60,8 +60,8 @@ pub struct SensitivityArgs {
     #[arg(long, value_enum, default_value_t = SpaceArg::ZPred)]
     pub support_space: SpaceArg,
     /// The kNN plugin's index for that ranking: exact (flat), IVF, or auto
-    /// (flat below 250000 samples, IVF from there on). Except with flat,
-    /// 1000 evenly spaced samples are also scored by exact search, and the
+    /// (flat below 250000 samples, IVF from there on). With IVF, 1000
+    /// evenly spaced samples are also scored by exact search, and the
     /// report gives the share whose score the index got exactly.
     #[arg(long, value_enum, default_value_t = IndexArg::Auto)]
     pub support_index: IndexArg,
@@ -248,8 +248,8 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         );
         if let Some(c) = &report.support_check {
             println!(
-                "support ranked by the kNN plugin with index = {}: of {} evenly spaced samples also scored by exact search, {:.1}% got the exact kNN score; the others' excess: median {:.2}%, max {:.2}%",
-                format!("{:?}", c.index).to_lowercase(),
+                "support ranked by the kNN plugin's IVF index ({}): of {} evenly spaced samples also scored by exact search, {:.1}% got the exact kNN score; the others' excess: median {:.2}%, max {:.2}%",
+                if c.requested == SupportIndex::Auto { "auto, from 250000 samples" } else { "--support-index ivf" },
                 c.rows,
                 100.0 * c.exact_share,
                 100.0 * c.median_excess.max(0.0),
