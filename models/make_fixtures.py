@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fixture_data import DU, OBS, observations, transition_rows
 from oodtool_export import export_markov_bundle, export_recurrent_bundle
 
 # onnx_ir warns about untyped shape constants it skips; the graphs are complete.
@@ -45,7 +46,6 @@ logging.getLogger("onnx_ir").setLevel(logging.ERROR)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "fixtures")
-OBS, DU = 6, 2
 
 
 def dense(key, n_in, n_out, scale=1.0):
@@ -55,22 +55,10 @@ def dense(key, n_in, n_out, scale=1.0):
     return w, b
 
 
-def observations(seed, episodes=12, steps=15):
-    rng = np.random.default_rng(seed)
-    n = episodes * steps
-    return {
-        "obs": rng.normal(size=(n, OBS)).astype(np.float32),
-        "u": rng.uniform(-1, 1, size=(n, DU)).astype(np.float32),
-        "episode": np.repeat(np.arange(episodes, dtype=np.int64), steps),
-        "group": (np.arange(n, dtype=np.int64) % 3),
-    }
-
-
 def reference(out_dir, encoder, dynamics, obs_set):
     z = np.asarray(encoder(jnp.asarray(obs_set["obs"])))
     ep = obs_set["episode"]
-    keep = np.append(ep[1:] == ep[:-1], False)  # the last step of an episode has no successor
-    idx = np.nonzero(keep)[0]
+    idx, t = transition_rows(ep)
     u = obs_set["u"][idx]
     z_t = z[idx]
     z_pred = np.asarray(dynamics(jnp.asarray(z_t), jnp.asarray(u)))
@@ -79,7 +67,7 @@ def reference(out_dir, encoder, dynamics, obs_set):
     np.savez(
         os.path.join(out_dir, "reference.npz"),
         z=z_t, u=u, z_pred=z_pred, z_next=z[idx + 1], episode=ep[idx],
-        t=(idx - np.searchsorted(ep, ep[idx])).astype(np.int64),
+        t=t,
         jac_norm2=(jac ** 2).sum(axis=(1, 2)).astype(np.float32),
     )
 
@@ -305,8 +293,7 @@ def rssm():
         d, s, _ = (np.asarray(x) for x in observe(jnp.asarray(d), jnp.asarray(s), jnp.asarray(up), jnp.asarray(obs[i:i + 1])))
         zs[i] = np.concatenate([d[0], s[0].reshape(-1)])
         up = u_all[i:i + 1]
-    keep = np.append(ep[1:] == ep[:-1], False)
-    idx = np.nonzero(keep)[0]
+    idx, _ = transition_rows(ep)
     z_t = zs[idx]
     dn, sn, _ = imagine(jnp.asarray(z_t[:, :DETER]), jnp.asarray(z_t[:, DETER:].reshape(-1, GROUPS, CLASSES)),
                         jnp.asarray(u_all[idx]))

@@ -22,11 +22,12 @@ import os
 import numpy as np
 import torch
 
+from fixture_data import DU, OBS, observations, transition_rows
 from oodtool_export import export_torch_markov_bundle
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "fixtures", "torch_mlp")
-OBS, DZ, DU, HIDDEN = 6, 8, 2, 32
+DZ, HIDDEN = 8, 32
 
 
 class Encoder(torch.nn.Module):
@@ -55,17 +56,6 @@ class Dynamics(torch.nn.Module):
         return z + self.net(torch.cat([z, torch.tanh(self.embed(u))], dim=-1))
 
 
-def observations(seed, episodes=12, steps=15):
-    rng = np.random.default_rng(seed)
-    n = episodes * steps
-    return {
-        "obs": rng.normal(size=(n, OBS)).astype(np.float32),
-        "u": rng.uniform(-1, 1, size=(n, DU)).astype(np.float32),
-        "episode": np.repeat(np.arange(episodes, dtype=np.int64), steps),
-        "group": (np.arange(n, dtype=np.int64) % 3),
-    }
-
-
 def jac_norm2(dynamics, z, u):
     """||J_u F||_F^2 per row, by forward-mode autograd in float64."""
     dyn64 = Dynamics().double()
@@ -85,13 +75,13 @@ def main():
     with torch.no_grad():
         z = encoder(torch.from_numpy(obs_set["obs"])).numpy()
     ep = obs_set["episode"]
-    idx = np.nonzero(np.append(ep[1:] == ep[:-1], False))[0]
+    idx, t = transition_rows(ep)
     u = obs_set["u"][idx]
     with torch.no_grad():
         z_pred = dynamics(torch.from_numpy(z[idx]), torch.from_numpy(u)).numpy()
     np.savez(os.path.join(OUT, "obs.npz"), **obs_set)
     np.savez(os.path.join(OUT, "reference.npz"), z=z[idx], u=u, z_pred=z_pred, z_next=z[idx + 1], episode=ep[idx],
-             t=(idx - np.searchsorted(ep, ep[idx])).astype(np.int64), jac_norm2=jac_norm2(dynamics, z[idx], u))
+             t=t, jac_norm2=jac_norm2(dynamics, z[idx], u))
     print(f"wrote {OUT}: {len(idx)} transitions, torch {torch.__version__}")
 
 

@@ -230,21 +230,8 @@ fn high_support_set_and_hinge_follow_their_definitions() {
         },
     );
     // Brute force: mean distance of z_pred to its k nearest other successors.
-    let dz = set.dz;
     let brute: Vec<f64> = (0..set.n)
-        .map(|i| {
-            let mut d: Vec<f64> = (0..set.n)
-                .filter(|&j| j != i)
-                .map(|j| {
-                    (0..dz)
-                        .map(|c| f64::from(set.z_pred[i * dz + c] - set.z_pred[j * dz + c]).powi(2))
-                        .sum::<f64>()
-                        .sqrt()
-                })
-                .collect();
-            d.sort_by(f64::total_cmp);
-            d[..k].iter().sum::<f64>() / k as f64
-        })
+        .map(|i| brute_knn(&set.z_pred, set.dz, i, k))
         .collect();
     for (i, (&got, &want)) in s.knn_score.iter().zip(&brute).enumerate() {
         assert!(

@@ -60,39 +60,84 @@ fn flat_index_matches_brute_force() {
     }
 }
 
-/// Gaussian reference successors and queries (8 dimensions, 4000 and
-/// `m`) scored by `config` through a fit, save and reload; asserts that
-/// the scores are the brute-force ones (IVF made exact by probing every
-/// one of its 32 cells).
-fn exact_ivf_round_trip(seed: u64, m: usize, config: &str) {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let (n, dz, du) = (4000, 8, 1);
-    let (z, u, zp) = (
-        gaussian(&mut rng, n * dz),
-        gaussian(&mut rng, n * du),
-        gaussian(&mut rng, n * dz),
-    );
-    let train = Transitions::new(n, dz, du, &z, &u, &zp).unwrap();
-    let (qz, qu, qp) = (
-        gaussian(&mut rng, m * dz),
-        gaussian(&mut rng, m * du),
-        gaussian(&mut rng, m * dz),
-    );
-    let queries = Transitions::new(m, dz, du, &qz, &qu, &qp).unwrap();
-    let rt = testing::check_roundtrip::<KnnSurrogate>(config, &train, &queries, 0).unwrap();
-    for i in 0..m {
-        let want = brute_force(&zp, queries.z_pred_row(i), dz, 10);
-        assert!((f64::from(rt.scores[i]) - want).abs() < 1e-4 * want.max(1.0));
+/// `n` Gaussian reference successors and `m` Gaussian queries of `dz`
+/// dimensions (controls and latents zero: the kNN score reads z_pred only).
+struct Case {
+    m: usize,
+    dz: usize,
+    zp: Vec<f32>,
+    q: Vec<f32>,
+    zeros: Vec<f32>,
+}
+
+impl Case {
+    fn new(n: usize, m: usize, dz: usize, seed: u64) -> Case {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let zp = gaussian(&mut rng, n * dz);
+        let q = gaussian(&mut rng, m * dz);
+        let zeros = vec![0.0f32; n.max(m) * dz];
+        Case {
+            m,
+            dz,
+            zp,
+            q,
+            zeros,
+        }
+    }
+
+    fn train(&self) -> Transitions<'_> {
+        let n = self.zp.len() / self.dz;
+        Transitions::new(
+            n,
+            self.dz,
+            1,
+            &self.zeros[..n * self.dz],
+            &self.zeros[..n],
+            &self.zp,
+        )
+        .unwrap()
+    }
+
+    fn queries(&self) -> Transitions<'_> {
+        let m = self.m;
+        Transitions::new(
+            m,
+            self.dz,
+            1,
+            &self.zeros[..m * self.dz],
+            &self.zeros[..m],
+            &self.q,
+        )
+        .unwrap()
+    }
+
+    /// Scores under `cfg` through a fit, save and reload (check_roundtrip
+    /// asserts that the reload scores as the fit did).
+    fn roundtrip(&self, cfg: &str) -> Vec<f32> {
+        testing::check_roundtrip::<KnnSurrogate>(cfg, &self.train(), &self.queries(), 0)
+            .unwrap()
+            .scores
+    }
+
+    /// Every score is the brute-force mean distance to the k nearest.
+    fn assert_exact(&self, scores: &[f32], k: usize) {
+        let queries = self.queries();
+        for (i, got) in scores.iter().enumerate() {
+            let want = brute_force(&self.zp, queries.z_pred_row(i), self.dz, k);
+            assert!(
+                (f64::from(*got) - want).abs() < 1e-4 * want.max(1.0),
+                "query {i}: {got} vs brute force {want}"
+            );
+        }
     }
 }
 
 #[test]
 fn ivf_index_round_trips_and_stays_close_to_exact() {
-    exact_ivf_round_trip(
-        9,
-        100,
-        r#"{"k": 10, "index": "ivf", "nlist": 32, "nprobe": 32}"#,
-    );
+    // Probing every one of the 32 cells makes IVF exact.
+    let case = Case::new(4000, 100, 8, 9);
+    let scores = case.roundtrip(r#"{"k": 10, "index": "ivf", "nlist": 32, "nprobe": 32}"#);
+    case.assert_exact(&scores, 10);
 }
 
 #[test]
@@ -147,30 +192,16 @@ fn exclude_self_leaves_each_reference_point_out_of_its_own_neighbours() {
     }
 }
 
-/// Scores of 40 Gaussian queries against `n` Gaussian references of
-/// `dz` dimensions under `cfg`, through a fit, save and reload (which
-/// check_roundtrip asserts give the same scores).
-fn roundtrip_scores(cfg: &str, n: usize, dz: usize, seed: u64) -> Vec<f32> {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let zp = gaussian(&mut rng, n * dz);
-    let zeros = vec![0.0f32; n];
-    let train = Transitions::new(n, dz, 1, &zp, &zeros, &zp).unwrap();
-    let q = gaussian(&mut rng, 40 * dz);
-    let queries = Transitions::new(40, dz, 1, &q, &zeros[..40], &q).unwrap();
-    testing::check_roundtrip::<KnnSurrogate>(cfg, &train, &queries, 0)
-        .unwrap()
-        .scores
-}
-
 #[test]
 fn ivf_trained_on_a_sample_round_trips_and_a_too_small_sample_is_refused() {
     // One probe a query: the scores show which centroids k-means found.
     let cfg = |train: usize| {
         format!(r#"{{"index": "ivf", "nlist": 32, "nprobe": 1, "train_size": {train}}}"#)
     };
-    let all = roundtrip_scores(&cfg(0), 4000, 8, 11);
-    assert_eq!(roundtrip_scores(&cfg(4000), 4000, 8, 11), all);
-    assert_ne!(roundtrip_scores(&cfg(39 * 32), 4000, 8, 11), all);
+    let case = Case::new(4000, 40, 8, 11);
+    let all = case.roundtrip(&cfg(0));
+    assert_eq!(case.roundtrip(&cfg(4000)), all);
+    assert_ne!(case.roundtrip(&cfg(39 * 32)), all);
     let v = vec![0.5f32; 4000 * 2];
     let train = Transitions::new(4000, 2, 2, &v, &v, &v).unwrap();
     let lib = testing::in_process::<KnnSurrogate>().unwrap();
@@ -182,11 +213,10 @@ fn ivf_trained_on_a_sample_round_trips_and_a_too_small_sample_is_refused() {
 
 #[test]
 fn auto_index_is_flat_below_its_threshold_and_ivf_trained_on_64_rows_a_cell_from_it() {
-    let score = roundtrip_scores;
-    let below = oodtool_knn::AUTO_IVF_FROM - 1;
+    let below = Case::new(oodtool_knn::AUTO_IVF_FROM - 1, 40, 2, 1);
     assert_eq!(
-        score(r#"{"index": "auto"}"#, below, 2, 1),
-        score(r#"{"index": "flat"}"#, below, 2, 1)
+        below.roundtrip(r#"{"index": "auto"}"#),
+        below.roundtrip(r#"{"index": "flat"}"#)
     );
     let at = oodtool_knn::AUTO_IVF_FROM;
     let nlist = ((at as f64).sqrt() * 4.0).round() as usize;
@@ -195,20 +225,16 @@ fn auto_index_is_flat_below_its_threshold_and_ivf_trained_on_64_rows_a_cell_from
         r#"{{"index": "ivf", "nprobe": 1, "train_size": {}}}"#,
         64 * nlist
     );
-    let auto = score(r#"{"index": "auto", "nprobe": 1}"#, at, 2, 2);
-    assert_eq!(auto, score(&ivf, at, 2, 2));
-    assert_ne!(auto, score(r#"{"index": "flat"}"#, at, 2, 2));
+    let case = Case::new(at, 40, 2, 2);
+    let auto = case.roundtrip(r#"{"index": "auto", "nprobe": 1}"#);
+    assert_eq!(auto, case.roundtrip(&ivf));
+    assert_ne!(auto, case.roundtrip(r#"{"index": "flat"}"#));
 }
 
 #[test]
 fn an_ivf_state_keeps_its_centroids_a_reload_uses_them_and_the_first_format_still_loads() {
-    let mut rng = StdRng::seed_from_u64(12);
-    let (n, m, dz) = (3000, 60, 4);
-    let zp = gaussian(&mut rng, n * dz);
-    let zeros = vec![0.0f32; n];
-    let train = Transitions::new(n, dz, 1, &zp, &zeros, &zp).unwrap();
-    let q = gaussian(&mut rng, m * dz);
-    let queries = Transitions::new(m, dz, 1, &q, &zeros[..m], &q).unwrap();
+    let case = Case::new(3000, 60, 4, 12);
+    let (train, queries, m, dz) = (case.train(), case.queries(), case.m, case.dz);
     let lib = testing::in_process::<KnnSurrogate>().unwrap();
     // One probe of 64 cells: a different index would score differently.
     let cfg = r#"{"index": "ivf", "nlist": 64, "nprobe": 1}"#;
@@ -262,8 +288,5 @@ fn an_ivf_state_keeps_its_centroids_a_reload_uses_them_and_the_first_format_stil
     far.load(&moved).unwrap();
     let exact = scores(&mut far);
     assert_ne!(exact, want);
-    for (i, got) in exact.iter().enumerate() {
-        let brute = brute_force(&zp, queries.z_pred_row(i), dz, 20);
-        assert!((f64::from(*got) - brute).abs() < 1e-4 * brute.max(1.0));
-    }
+    case.assert_exact(&exact, 20);
 }
