@@ -27,6 +27,7 @@ pub mod fit;
 pub mod metrics;
 pub mod npz;
 mod npz_guard;
+pub mod npz_stream;
 pub mod output;
 pub mod permissions;
 pub mod perturb;

@@ -127,7 +127,7 @@ impl Npz {
             .map_err(|problem| Error::input(&self.path, format!("key `{key}`: {problem}")))
     }
 
-    fn require(&self, key: &str) -> Result<()> {
+    pub(crate) fn require(&self, key: &str) -> Result<()> {
         self.guard(key)?;
         if self.has(key) {
             Ok(())

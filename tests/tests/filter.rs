@@ -331,10 +331,23 @@ fn verbs_agree_with_each_other() {
     }
     let d = f.filter(z, &set.u[..2], &cands, alpha()).unwrap();
     assert_eq!(d.candidates, s.controls, "the same seeded candidates");
-    assert_eq!(d.candidate_scores, s.scores);
+    // The filter also runs the reference control, so its dynamics batch
+    // holds 17 rows where score_controls' holds 16; ONNX Runtime's GEMM may
+    // round a row differently by batch size (by one ulp on some CPUs).
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-6 * a.abs().max(1.0);
+    assert_eq!(d.candidate_scores.len(), s.scores.len());
+    assert!(
+        d.candidate_scores
+            .iter()
+            .zip(&s.scores)
+            .all(|(&a, &b)| close(a, b)),
+        "{:?} against {:?}",
+        d.candidate_scores,
+        s.scores
+    );
     let avoid = f.in_avoid_set(z, &cands, alpha()).unwrap();
     assert_eq!(avoid.in_avoid_set, s.ood.iter().all(|o| *o));
-    assert_eq!(avoid.best_score, d.best_score);
+    assert!(close(avoid.best_score, d.best_score));
     let far: Vec<f32> = z.iter().map(|v| v + 40.0).collect();
     assert!(f.in_avoid_set(&far, &cands, alpha()).unwrap().in_avoid_set);
 

@@ -13,6 +13,11 @@ use super::progress::Bars;
 /// applied at `obs[i]`; the last step of an episode yields no transition.
 /// Controls outside the manifest's bounds are encoded and counted in a
 /// warning: such transitions are what an OOD check is for.
+///
+/// The file is read and written a chunk of steps at a time, so memory does
+/// not grow with it; archives over 4 GiB (zip64), stored or deflated, read
+/// as any other. Temporary columns go beside --out, which is written only
+/// once everything succeeded.
 #[derive(Debug, Args)]
 pub struct EncodeArgs {
     /// World-model bundle folder (with bundle.json).

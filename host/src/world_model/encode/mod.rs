@@ -1,0 +1,417 @@
+//! `oodtool encode`: observations -> latent transitions
+//! `(z, u, z_pred, z_next, episode, t)`.
+//!
+//! `u[i]` is the control applied at `obs[i]`; the last step of an episode has
+//! no successor and yields no transition. Steps of one episode must be
+//! consecutive. Every other per-step array of the observation file passes
+//! through under its own key.
+//!
+//! The file is read a chunk of steps at a time ([`steps`]), the next chunk
+//! while the bundle encodes this one, and the transitions are written as
+//! they come ([`crate::npz_stream`]): memory does not grow with the file,
+//! and observation files over 4 GiB (zip64) read as any other. The paths
+//! that keep the latents in memory ([`encode_observations`], for `--model`)
+//! hold the latents, never the images.
+
+mod steps;
+mod stream;
+
+use std::path::Path;
+
+use ndarray::ArrayD;
+
+use super::bundle::{Bundle, ObsData};
+use super::manifest::Dtype;
+use crate::npz::{self, AnyArray, Npz};
+use crate::npz_stream::{self as npzs, Column, NpyRows};
+use crate::progress::Report;
+use crate::{Error, Result};
+use steps::StepReader;
+use stream::{Batch, Stream};
+
+/// Observations go through the graphs in batches of this many.
+pub const BATCH: usize = 1024;
+
+#[derive(Debug, Clone)]
+pub struct EncodeSummary {
+    pub steps: usize,
+    pub transitions: usize,
+    pub episodes: usize,
+    /// Transitions whose control lies outside the manifest's bounds.
+    pub out_of_bounds: usize,
+    pub passthrough: Vec<String>,
+}
+
+/// Latent transitions in memory.
+pub struct Encoded {
+    pub z: Vec<f32>,
+    pub u: Vec<f32>,
+    pub z_pred: Vec<f32>,
+    pub z_next: Vec<f32>,
+    pub episode: Vec<i64>,
+    pub t: Vec<i64>,
+    /// Rows of the observation file that became transitions.
+    pub rows: Vec<usize>,
+    /// With sampled successors: which draw each row is.
+    pub sample: Option<Vec<i64>>,
+    pub summary: EncodeSummary,
+}
+
+pub(crate) enum ObsArray {
+    F32(ArrayD<f32>),
+    U8(ArrayD<u8>),
+}
+
+impl ObsArray {
+    /// Step `i`'s observation, `size` values.
+    pub(crate) fn row(&self, i: usize, size: usize) -> ObsData<'_> {
+        match self {
+            ObsArray::F32(a) => {
+                ObsData::F32(&a.as_slice().expect("standard layout")[i * size..(i + 1) * size])
+            }
+            ObsArray::U8(a) => {
+                ObsData::U8(&a.as_slice().expect("standard layout")[i * size..(i + 1) * size])
+            }
+        }
+    }
+}
+
+/// Every manifest observation of the file, checked for dtype and shape [n, ...].
+pub(crate) fn read_observations(npz: &mut Npz, bundle: &Bundle, n: usize) -> Result<Vec<ObsArray>> {
+    let path = npz.path().to_owned();
+    let mut out = Vec::new();
+    for o in &bundle.manifest.observations {
+        let array = match npz.any(&o.name)? {
+            AnyArray::F32(a) if o.dtype == Dtype::Float32 => ObsArray::F32(a),
+            AnyArray::U8(a) if o.dtype == Dtype::Uint8 => ObsArray::U8(a),
+            _ => {
+                return Err(Error::input(
+                    &path,
+                    format!(
+                        "observation `{}` has the wrong dtype: the bundle expects {:?}",
+                        o.name, o.dtype
+                    ),
+                ))
+            }
+        };
+        let shape = match &array {
+            ObsArray::F32(a) => a.shape().to_vec(),
+            ObsArray::U8(a) => a.shape().to_vec(),
+        };
+        let mut want = vec![n];
+        want.extend(&o.shape);
+        if shape != want {
+            return Err(Error::input(
+                &path,
+                format!("observation `{}` has shape {shape:?}, the bundle expects {want:?} (N = {n} steps)", o.name),
+            ));
+        }
+        out.push(array);
+    }
+    Ok(out)
+}
+
+/// Runs every chunk of `reader` through the bundle, reading the next chunk
+/// on another thread meanwhile, and hands each chunk's transitions to
+/// `sink`. Returns how many controls lie outside the manifest's bounds.
+fn run(
+    bundle: &mut Bundle,
+    mut reader: StepReader,
+    report: &dyn Report,
+    sink: &mut dyn FnMut(Batch) -> Result<()>,
+) -> Result<usize> {
+    let n = reader.steps as u64;
+    let c = bundle.manifest.control.clone();
+    let mut stream = Stream::new(bundle);
+    let mut out_of_bounds = 0;
+    report.stage("encoding", n);
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel(0);
+        scope.spawn(move || loop {
+            let next = reader.next_chunk().transpose();
+            let stop = !matches!(next, Some(Ok(_)));
+            if let Some(next) = next {
+                if tx.send(next).is_err() {
+                    break;
+                }
+            }
+            if stop {
+                break;
+            }
+        });
+        for steps in rx {
+            let steps = steps?;
+            let done = (steps.first + steps.len) as u64;
+            let batch = stream.push(bundle, steps)?;
+            out_of_bounds += batch
+                .u
+                .chunks_exact(c.dim)
+                .filter(|row| {
+                    row.iter()
+                        .enumerate()
+                        .any(|(j, &x)| x < c.low[j] || x > c.high[j])
+                })
+                .count();
+            sink(batch)?;
+            report.position(done, n, "");
+            if report.cancelled() {
+                return Err(Error::Usage("cancelled".into()));
+            }
+        }
+        Ok(())
+    })?;
+    report.finish();
+    Ok(out_of_bounds)
+}
+
+fn summary(reader: &StepReader) -> EncodeSummary {
+    EncodeSummary {
+        steps: reader.steps,
+        transitions: reader.transitions,
+        episodes: reader.episodes,
+        out_of_bounds: 0,
+        passthrough: reader.unused.clone(),
+    }
+}
+
+/// Encodes every transition of `obs_path` into memory (the latents only).
+pub fn encode_observations(
+    bundle: &mut Bundle,
+    obs_path: &Path,
+    report: &dyn Report,
+) -> Result<(Encoded, Npz)> {
+    let npz = Npz::open(obs_path)?;
+    let reader = StepReader::open(&npz, bundle, false)?;
+    let mut summary = summary(&reader);
+    let m = reader.transitions;
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let mut enc = Encoded {
+        z: Vec::with_capacity(m * dz),
+        u: Vec::with_capacity(m * du),
+        z_pred: Vec::with_capacity(m * dz),
+        z_next: Vec::with_capacity(m * dz),
+        episode: Vec::with_capacity(m),
+        t: Vec::with_capacity(m),
+        rows: Vec::with_capacity(m),
+        sample: None,
+        summary: summary.clone(),
+    };
+    summary.out_of_bounds = run(bundle, reader, report, &mut |b| {
+        enc.z.extend(b.z);
+        enc.u.extend(b.u);
+        enc.z_pred.extend(b.z_pred);
+        enc.z_next.extend(b.z_next);
+        enc.episode.extend(b.episode);
+        enc.t.extend(b.t);
+        enc.rows.extend(b.rows);
+        Ok(())
+    })?;
+    enc.summary = summary;
+    Ok((enc, npz))
+}
+
+/// F(z, u) for every row, in batches of [`BATCH`], each reported as a
+/// position of the caller's stage.
+pub(crate) fn predict_all(
+    bundle: &mut Bundle,
+    z: &[f32],
+    u: &[f32],
+    report: &dyn Report,
+) -> Result<Vec<f32>> {
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let n = u.len() / du.max(1);
+    let mut z_pred = Vec::with_capacity(n * dz);
+    for start in (0..n).step_by(BATCH) {
+        let end = (start + BATCH).min(n);
+        z_pred.extend(bundle.predict(
+            end - start,
+            &z[start * dz..end * dz],
+            &u[start * du..end * du],
+        )?);
+        report.position(end as u64, n as u64, "");
+    }
+    Ok(z_pred)
+}
+
+/// The columns every latent file starts with.
+struct Latents {
+    z: Column,
+    u: Column,
+    z_pred: Column,
+    z_next: Column,
+    episode: Column,
+    t: Column,
+}
+
+impl Latents {
+    fn new(dir: &Path, dz: usize, du: usize) -> Result<Latents> {
+        let f = |key: &str, cols: usize| Column::new(dir, key, "<f4", &[cols as u64]);
+        Ok(Latents {
+            z: f("z", dz)?,
+            u: f("u", du)?,
+            z_pred: f("z_pred", dz)?,
+            z_next: f("z_next", dz)?,
+            episode: Column::new(dir, "episode", "<i8", &[])?,
+            t: Column::new(dir, "t", "<i8", &[])?,
+        })
+    }
+
+    fn push(
+        &mut self,
+        z: &[f32],
+        u: &[f32],
+        z_pred: &[f32],
+        z_next: &[f32],
+        episode: &[i64],
+        t: &[i64],
+    ) -> std::io::Result<()> {
+        self.z.push_f32(z)?;
+        self.u.push_f32(u)?;
+        self.z_pred.push_f32(z_pred)?;
+        self.z_next.push_f32(z_next)?;
+        self.episode.push_i64(episode)?;
+        self.t.push_i64(t)
+    }
+
+    fn into_columns(self) -> Vec<Column> {
+        vec![
+            self.z,
+            self.u,
+            self.z_pred,
+            self.z_next,
+            self.episode,
+            self.t,
+        ]
+    }
+}
+
+/// The folder whose disk the temporary columns of `out` go to.
+fn spool_dir(out: &Path) -> &Path {
+    out.parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+}
+
+/// The observation file's metadata (but the bundle's hash and layout, which
+/// are this encoding's own), then this encoding's.
+fn meta_columns(bundle: &Bundle, obs_path: &Path, npz: &Npz, dir: &Path) -> Result<Vec<Column>> {
+    let mut out = Vec::new();
+    for key in npz.names().iter().filter(|k| npz::is_meta(k)) {
+        if key == npz::BUNDLE_SHA256 || key == npz::LATENT_LAYOUT {
+            continue;
+        }
+        let mut rows = NpyRows::open(obs_path, key)?;
+        let mut c = Column::new(dir, key, rows.descr(), rows.row_shape())?;
+        let mut bytes = Vec::new();
+        rows.read_rows(rows.rows() as usize, &mut bytes)?;
+        c.push_bytes(&bytes)
+            .map_err(|e| Error::io(dir, "cannot write a temporary file in", e))?;
+        out.push(c);
+    }
+    let layout =
+        serde_json::to_string(&bundle.layout()?).map_err(|e| Error::Internal(e.to_string()))?;
+    out.push(npzs::text_column(dir, npz::BUNDLE_SHA256, &bundle.sha256)?);
+    out.push(npzs::text_column(dir, npz::LATENT_LAYOUT, &layout)?);
+    Ok(out)
+}
+
+/// Encodes `obs_path` and writes the transitions to `out` atomically; with
+/// `samples = Some((k, seed))`, k sampled successors per transition.
+pub fn encode_file(
+    bundle: &mut Bundle,
+    obs_path: &Path,
+    out: &Path,
+    samples: Option<(usize, u64)>,
+    report: &dyn Report,
+) -> Result<EncodeSummary> {
+    let dir = spool_dir(out);
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let spool = |e: std::io::Error| Error::io(dir, "cannot write a temporary file in", e);
+    let (mut columns, npz, summary) = match samples {
+        None => {
+            let npz = Npz::open(obs_path)?;
+            let reader = StepReader::open(&npz, bundle, true)?;
+            let mut summary = summary(&reader);
+            let mut latents = Latents::new(dir, dz, du)?;
+            let mut pass = reader
+                .pass_keys
+                .iter()
+                .map(|p| Column::new(dir, &p.key, &p.descr, &p.row_shape))
+                .collect::<Result<Vec<_>>>()?;
+            summary.out_of_bounds = run(bundle, reader, report, &mut |b| {
+                latents
+                    .push(&b.z, &b.u, &b.z_pred, &b.z_next, &b.episode, &b.t)
+                    .map_err(spool)?;
+                for (c, bytes) in pass.iter_mut().zip(&b.pass) {
+                    c.push_bytes(bytes).map_err(spool)?;
+                }
+                Ok(())
+            })?;
+            let mut columns = latents.into_columns();
+            columns.extend(pass);
+            (columns, npz, summary)
+        }
+        Some((k, seed)) => {
+            let (enc, npz) = encode_observations(bundle, obs_path, report)?;
+            let enc = super::sampling::sample_successors(bundle, enc, k, seed)?;
+            let mut latents = Latents::new(dir, dz, du)?;
+            latents
+                .push(
+                    &enc.z,
+                    &enc.u,
+                    &enc.z_pred,
+                    &enc.z_next,
+                    &enc.episode,
+                    &enc.t,
+                )
+                .map_err(spool)?;
+            let mut columns = latents.into_columns();
+            let mut sample = Column::new(dir, "sample", "<i8", &[])?;
+            sample
+                .push_i64(enc.sample.as_deref().unwrap_or(&[]))
+                .map_err(spool)?;
+            columns.push(sample);
+            for key in enc.summary.passthrough.iter().filter(|k| !npz::is_meta(k)) {
+                let rows = NpyRows::open(obs_path, key)?;
+                if !rows.shape().is_empty() && rows.rows() as usize == enc.summary.steps {
+                    columns.push(select_rows(rows, &enc.rows, dir)?);
+                }
+            }
+            (columns, npz, enc.summary)
+        }
+    };
+    columns.extend(meta_columns(bundle, obs_path, &npz, dir)?);
+    npzs::write_npz(out, columns)?;
+    Ok(summary)
+}
+
+/// The rows at `index` (ascending, repeats allowed) of an entry, streamed
+/// a block of rows at a time.
+fn select_rows(mut rows: NpyRows, index: &[usize], dir: &Path) -> Result<Column> {
+    const BLOCK: usize = 4096;
+    let mut c = Column::new(dir, rows.key(), rows.descr(), rows.row_shape())?;
+    let (w, total) = (rows.row_bytes(), rows.rows() as usize);
+    let (mut buf, mut at, mut picked) = (Vec::new(), 0usize, Vec::new());
+    for group in index.chunk_by(|a, b| b / BLOCK == a / BLOCK) {
+        let (start, end) = (
+            group[0] / BLOCK * BLOCK,
+            ((group[0] / BLOCK + 1) * BLOCK).min(total),
+        );
+        while at < start {
+            buf.clear();
+            let skip = (start - at).min(BLOCK);
+            rows.read_rows(skip, &mut buf)?;
+            at += skip;
+        }
+        buf.clear();
+        rows.read_rows(end - at, &mut buf)?;
+        picked.clear();
+        for &i in group {
+            picked.extend_from_slice(&buf[(i - at) * w..(i - at + 1) * w]);
+        }
+        c.push_bytes(&picked)
+            .map_err(|e| Error::io(dir, "cannot write a temporary file in", e))?;
+        at = end;
+    }
+    Ok(c)
+}

@@ -1,0 +1,415 @@
+//! `encode` reads observation files a chunk at a time and writes latent
+//! files as it goes: across chunk boundaries it gives what the bundle gives
+//! step by step (Markov and recurrent), passes every per-step array
+//! through, reads zip64 files over 4 GiB, and its peak memory does not grow
+//! with the file.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::Path;
+
+use ndarray::{Array1, Array2, ArrayD, IxDyn, ShapeBuilder};
+use ndarray_npy::{NpzReader, NpzWriter};
+use oodtool::world_model::bundle::ObsData;
+use oodtool::world_model::{Bundle, BundleOptions};
+use oodtool_tests::{model_fixture, oodtool, stderr};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+
+fn read_f32(npz: &mut NpzReader<File>, key: &str) -> Array2<f32> {
+    npz.by_name(key).unwrap()
+}
+
+fn read_i64(npz: &mut NpzReader<File>, key: &str) -> Array1<i64> {
+    npz.by_name(key).unwrap()
+}
+
+/// Episode ids for `n` steps in runs of seeded random lengths, one of them
+/// longer than a chunk (8192 steps) so that an episode spans chunks.
+fn episodes(n: usize, rng: &mut StdRng) -> Vec<i64> {
+    let mut out = Vec::with_capacity(n);
+    let mut id = 0i64;
+    while out.len() < n {
+        let len = if id == 3 { 9000 } else { rng.gen_range(1..60) };
+        out.extend(std::iter::repeat_n(id * 7 + 1, len.min(n - out.len())));
+        id += 1;
+    }
+    out
+}
+
+/// The latents the bundle gives one step at a time, each episode from zero
+/// state: the reference the streamed encoding must reproduce.
+fn stepwise(bundle: &mut Bundle, obs: &[f32], u: &[f32], episode: &[i64]) -> Vec<f32> {
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let per = obs.len() / episode.len();
+    let mut z = vec![0.0f32; episode.len() * dz];
+    for i in 0..episode.len() {
+        let o = [ObsData::F32(&obs[i * per..(i + 1) * per])];
+        let row = if bundle.is_recurrent() {
+            let (zp, up) = if i > 0 && episode[i - 1] == episode[i] {
+                (
+                    z[(i - 1) * dz..i * dz].to_vec(),
+                    u[(i - 1) * du..i * du].to_vec(),
+                )
+            } else {
+                (vec![0.0; dz], vec![0.0; du])
+            };
+            bundle.encode(1, &o, Some((&zp, &up))).unwrap()
+        } else {
+            bundle.encode(1, &o, None).unwrap()
+        };
+        z[i * dz..(i + 1) * dz].copy_from_slice(&row);
+    }
+    z
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_streamed_encoding_matches_the_bundle_step_by_step_across_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for (fixture, compressed) in [("mlp", false), ("rssm", true)] {
+        let bundle_dir = model_fixture(fixture);
+        let mut bundle = Bundle::open(&bundle_dir, BundleOptions::default()).unwrap();
+        let (dz, du) = (bundle.dz(), bundle.du());
+        let n = 20_000;
+        let mut rng = StdRng::seed_from_u64(3);
+        let episode = episodes(n, &mut rng);
+        let obs: Vec<f32> = (0..n * 6).map(|_| rng.gen_range(-2.0..2.0)).collect();
+        let u: Vec<f32> = (0..n * du).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let label: Vec<i16> = (0..n).map(|i| (i % 1000) as i16).collect();
+        let flags = ArrayD::from_shape_fn(IxDyn(&[n, 2]), |ix| (ix[0] + ix[1]) % 3 == 0);
+        let obs_path = d.join(format!("{fixture}_obs.npz"));
+        {
+            let f = File::create(&obs_path).unwrap();
+            let mut w = if compressed {
+                NpzWriter::new_compressed(f)
+            } else {
+                NpzWriter::new(f)
+            };
+            w.add_array("obs", &Array2::from_shape_vec((n, 6), obs.clone()).unwrap())
+                .unwrap();
+            w.add_array("u", &Array2::from_shape_vec((n, du), u.clone()).unwrap())
+                .unwrap();
+            w.add_array("episode", &Array1::from(episode.clone()))
+                .unwrap();
+            w.add_array("label", &Array1::from(label.clone())).unwrap();
+            w.add_array("flags", &flags).unwrap();
+            w.add_array("meta.source", &oodtool::npz::meta_text("a test"))
+                .unwrap();
+            w.finish().unwrap();
+        }
+        let out = d.join(format!("{fixture}_lat.npz"));
+        let o = oodtool(
+            d,
+            &[
+                "encode",
+                "--model",
+                bundle_dir.to_str().unwrap(),
+                "--obs",
+                obs_path.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert!(o.status.success(), "{fixture}: {}", stderr(&o));
+
+        let want = stepwise(&mut bundle, &obs, &u, &episode);
+        let rows: Vec<usize> = (0..n - 1)
+            .filter(|&i| episode[i + 1] == episode[i])
+            .collect();
+        let pick = |v: &[f32], w: usize, shift: usize| -> Vec<f32> {
+            rows.iter()
+                .flat_map(|&i| v[(i + shift) * w..(i + shift + 1) * w].to_vec())
+                .collect()
+        };
+        let mut lat = NpzReader::new(File::open(&out).unwrap()).unwrap();
+        let z = read_f32(&mut lat, "z");
+        assert_eq!(z.nrows(), rows.len(), "{fixture}");
+        let z = z.as_slice().unwrap().to_vec();
+        let tol = 1e-5;
+        assert!(max_diff(&z, &pick(&want, dz, 0)) < tol, "{fixture}: z");
+        let z_next = read_f32(&mut lat, "z_next");
+        assert!(
+            max_diff(z_next.as_slice().unwrap(), &pick(&want, dz, 1)) < tol,
+            "{fixture}: z_next"
+        );
+        let u_out = read_f32(&mut lat, "u");
+        assert_eq!(u_out.as_slice().unwrap(), &pick(&u, du, 0)[..]);
+        let z_pred = read_f32(&mut lat, "z_pred");
+        let mut want_pred = Vec::new();
+        for c in rows.chunks(777) {
+            let zs: Vec<f32> = c
+                .iter()
+                .flat_map(|&i| want[i * dz..(i + 1) * dz].to_vec())
+                .collect();
+            let us: Vec<f32> = c
+                .iter()
+                .flat_map(|&i| u[i * du..(i + 1) * du].to_vec())
+                .collect();
+            want_pred.extend(bundle.predict(c.len(), &zs, &us).unwrap());
+        }
+        assert!(
+            max_diff(z_pred.as_slice().unwrap(), &want_pred) < tol,
+            "{fixture}: z_pred"
+        );
+
+        let ep_out = read_i64(&mut lat, "episode");
+        let t_out = read_i64(&mut lat, "t");
+        for (k, &i) in rows.iter().enumerate() {
+            assert_eq!(ep_out[k], episode[i]);
+            let start = (0..=i)
+                .rev()
+                .take_while(|&j| episode[j] == episode[i])
+                .last()
+                .unwrap();
+            assert_eq!(t_out[k], (i - start) as i64, "{fixture}: t of row {i}");
+        }
+        let label_out: Array1<i16> = lat.by_name("label").unwrap();
+        assert!(rows
+            .iter()
+            .enumerate()
+            .all(|(k, &i)| label_out[k] == label[i]));
+        let flags_out: ArrayD<bool> = lat.by_name("flags").unwrap();
+        assert_eq!(flags_out.shape(), &[rows.len(), 2]);
+        assert!(rows.iter().enumerate().all(
+            |(k, &i)| flags_out[[k, 1]] == flags[[i, 1]] && flags_out[[k, 0]] == flags[[i, 0]]
+        ));
+        let meta: Array1<u8> = lat.by_name("meta.source").unwrap();
+        assert_eq!(meta.to_vec(), b"a test");
+    }
+}
+
+#[test]
+fn corrupt_and_fortran_ordered_entries_are_refused_naming_the_file_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mlp = model_fixture("mlp");
+    // Larger than the 4 KiB of each entry that is read when the file opens.
+    let n = 1024;
+    let write = |path: &Path, fortran: bool| {
+        let mut w = NpzWriter::new(File::create(path).unwrap());
+        let obs = Array2::from_shape_fn((n, 6).set_f(fortran), |(i, j)| (i * 6 + j) as f32 * 0.01);
+        w.add_array("obs", &obs).unwrap();
+        w.add_array("u", &Array2::<f32>::zeros((n, 2))).unwrap();
+        w.add_array("episode", &Array1::<i64>::zeros(n)).unwrap();
+        w.finish().unwrap();
+    };
+    let encode = |name: &str| {
+        oodtool(
+            d,
+            &[
+                "encode",
+                "--model",
+                mlp.to_str().unwrap(),
+                "--obs",
+                name,
+                "--out",
+                "lat.npz",
+            ],
+        )
+    };
+    write(&d.join("fortran.npz"), true);
+    let o = encode("fortran.npz");
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("fortran.npz")
+            && stderr(&o).contains("key `obs`")
+            && stderr(&o).contains("Fortran order"),
+        "{}",
+        stderr(&o)
+    );
+
+    // One flipped bit in the observations' data: the checksum catches it.
+    write(&d.join("corrupt.npz"), false);
+    let mut bytes = std::fs::read(d.join("corrupt.npz")).unwrap();
+    let at = bytes.windows(7).position(|w| w == b"obs.npy").unwrap();
+    bytes[at + 7 + 4096] ^= 0x10;
+    File::create(d.join("corrupt.npz"))
+        .unwrap()
+        .write_all(&bytes)
+        .unwrap();
+    let o = encode("corrupt.npz");
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("corrupt.npz") && stderr(&o).contains("checksum"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!d.join("lat.npz").exists());
+    let left: Vec<_> = std::fs::read_dir(d)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert_eq!(left.len(), 2, "nothing else is left behind: {left:?}");
+}
+
+/// Peak resident memory of a finished child process, in bytes.
+// The child is reaped by wait4, which std cannot do but which alone gives
+// the child's own rusage.
+#[allow(clippy::zombie_processes)]
+fn run_measured(cwd: &Path, args: &[&str]) -> (std::process::ExitStatus, u64, String) {
+    use std::os::unix::process::ExitStatusExt;
+    let child = std::process::Command::new(oodtool_tests::oodtool_bin())
+        .current_dir(cwd)
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id() as libc::pid_t;
+    let mut stderr_pipe = child.stderr.unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stderr_pipe, &mut s).unwrap();
+        s
+    });
+    let mut status = 0;
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: waits for our own child; both out-pointers are valid.
+    let got = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(got, pid);
+    let text = reader.join().unwrap();
+    (
+        std::process::ExitStatus::from_raw(status),
+        usage.ru_maxrss as u64 * 1024,
+        text,
+    )
+}
+
+const IMAGE: usize = 32 * 32 * 3;
+const POOL: usize = 257;
+const EPISODE: usize = 50;
+
+/// An observation file for the Dubins bundles: `n` uint8 images drawn from
+/// a pool of `POOL`, written with the zip crate itself (zip64 when large),
+/// not with oodtool's writer.
+fn write_images(path: &Path, n: usize, pool: &[u8]) {
+    fn npy(descr: &str, shape: &str) -> Vec<u8> {
+        let mut dict =
+            format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({shape}), }}");
+        while (dict.len() + 11) % 64 != 0 {
+            dict.push(' ');
+        }
+        dict.push('\n');
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend((dict.len() as u16).to_le_bytes());
+        b.extend(dict.as_bytes());
+        b
+    }
+    let mut z = zip::ZipWriter::new(std::io::BufWriter::with_capacity(
+        1 << 22,
+        File::create(path).unwrap(),
+    ));
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Stored)
+        .large_file(true);
+    z.start_file("image.npy", opts).unwrap();
+    z.write_all(&npy("|u1", &format!("{n}, 32, 32, 3")))
+        .unwrap();
+    for r in 0..n {
+        let k = r % POOL;
+        z.write_all(&pool[k * IMAGE..(k + 1) * IMAGE]).unwrap();
+    }
+    z.start_file("u.npy", opts).unwrap();
+    z.write_all(&npy("<f4", &format!("{n}, 1"))).unwrap();
+    for r in 0..n {
+        z.write_all(&control(r).to_le_bytes()).unwrap();
+    }
+    z.start_file("episode.npy", opts).unwrap();
+    z.write_all(&npy("<i8", &format!("{n},"))).unwrap();
+    for r in 0..n {
+        z.write_all(&((r / EPISODE) as i64).to_le_bytes()).unwrap();
+    }
+    z.finish().unwrap();
+}
+
+fn control(r: usize) -> f32 {
+    ((r * 37) % 251) as f32 / 100.0 - 1.25
+}
+
+#[test]
+fn encode_reads_a_zip64_file_over_4_gib_in_the_memory_of_a_1_gib_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = oodtool_tests::workspace_root().join("models/dubins/lam10_zu4");
+    let mut rng = StdRng::seed_from_u64(11);
+    let pool: Vec<u8> = (0..POOL * IMAGE).map(|_| rng.gen()).collect();
+    let mut bundle = Bundle::open(&model, BundleOptions::default()).unwrap();
+    let pool_z = bundle.encode(POOL, &[ObsData::U8(&pool)], None).unwrap();
+    let dz = bundle.dz();
+
+    let mut peaks = Vec::new();
+    // 1.0 GiB and 4.4 GiB of images.
+    for n in [350_000usize, 1_540_000] {
+        let obs = d.join("obs.npz");
+        write_images(&obs, n, &pool);
+        let size = std::fs::metadata(&obs).unwrap().len();
+        let (status, peak, err) = run_measured(
+            d,
+            &[
+                "encode",
+                "--model",
+                model.to_str().unwrap(),
+                "--obs",
+                "obs.npz",
+                "--out",
+                "lat.npz",
+            ],
+        );
+        assert!(status.success(), "{n} steps: {err}");
+        peaks.push((size, peak));
+
+        // Every latent is its pool image's, wherever its chunk began.
+        let mut lat = NpzReader::new(File::open(d.join("lat.npz")).unwrap()).unwrap();
+        let z = read_f32(&mut lat, "z");
+        let z_next = read_f32(&mut lat, "z_next");
+        let u = read_f32(&mut lat, "u");
+        let t = read_i64(&mut lat, "t");
+        let episodes = n.div_ceil(EPISODE);
+        assert_eq!(z.nrows(), n - episodes);
+        let mut worst = 0.0f32;
+        for (k, row) in z.outer_iter().enumerate() {
+            let r = (k / (EPISODE - 1)) * EPISODE + k % (EPISODE - 1);
+            assert_eq!(t[k] as usize, r % EPISODE);
+            assert_eq!(u[[k, 0]], control(r));
+            let (a, b) = (r % POOL, (r + 1) % POOL);
+            worst = worst
+                .max(max_diff(
+                    row.as_slice().unwrap(),
+                    &pool_z[a * dz..(a + 1) * dz],
+                ))
+                .max(max_diff(
+                    z_next.row(k).as_slice().unwrap(),
+                    &pool_z[b * dz..(b + 1) * dz],
+                ));
+        }
+        assert!(worst < 1e-5, "{n} steps: latents differ by {worst}");
+        std::fs::remove_file(obs).unwrap();
+        std::fs::remove_file(d.join("lat.npz")).unwrap();
+    }
+    let (small, big) = (peaks[0], peaks[1]);
+    assert!(
+        big.0 > 1 << 32,
+        "the large file is over 4 GiB: {} bytes",
+        big.0
+    );
+    let ratio = big.1 as f64 / small.1 as f64;
+    eprintln!(
+        "peak RSS: {:.0} MB for {:.2} GB, {:.0} MB for {:.2} GB (ratio {ratio:.3})",
+        small.1 as f64 / 1e6,
+        small.0 as f64 / 1e9,
+        big.1 as f64 / 1e6,
+        big.0 as f64 / 1e9
+    );
+    // The file is 4.4 times larger; the memory must not follow it. (Under
+    // load the larger run has peaked up to 11% lower, never higher.)
+    assert!(ratio <= 1.10, "peak RSS {small:?} against {big:?}");
+}
