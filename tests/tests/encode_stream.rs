@@ -251,37 +251,51 @@ fn corrupt_and_fortran_ordered_entries_are_refused_naming_the_file_and_key() {
     assert_eq!(left.len(), 2, "nothing else is left behind: {left:?}");
 }
 
-/// Peak resident memory of a finished child process, in bytes.
-// The child is reaped by wait4, which std cannot do but which alone gives
-// the child's own rusage.
-#[allow(clippy::zombie_processes)]
+/// Runs oodtool; returns its exit status, its peak resident memory in bytes
+/// and its stderr. The peak is the kernel's VmHWM of the oodtool process
+/// itself, polled every 10 ms while it runs. `ru_maxrss` would not do: a
+/// child spawned from this process carries this process's own peak across
+/// its exec, and the tests running beside this one move that.
 fn run_measured(cwd: &Path, args: &[&str]) -> (std::process::ExitStatus, u64, String) {
-    use std::os::unix::process::ExitStatusExt;
-    let child = std::process::Command::new(oodtool_tests::oodtool_bin())
+    let mut child = std::process::Command::new(oodtool_tests::oodtool_bin())
         .current_dir(cwd)
         .args(args)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let pid = child.id() as libc::pid_t;
-    let mut stderr_pipe = child.stderr.unwrap();
+    let mut stderr_pipe = child.stderr.take().unwrap();
     let reader = std::thread::spawn(move || {
         let mut s = String::new();
         std::io::Read::read_to_string(&mut stderr_pipe, &mut s).unwrap();
         s
     });
-    let mut status = 0;
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: waits for our own child; both out-pointers are valid.
-    let got = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-    assert_eq!(got, pid);
-    let text = reader.join().unwrap();
-    (
-        std::process::ExitStatus::from_raw(status),
-        usage.ru_maxrss as u64 * 1024,
-        text,
-    )
+    let proc_status = format!("/proc/{}/status", child.id());
+    let mut peak = 0u64;
+    let status = loop {
+        if let Ok(text) = std::fs::read_to_string(&proc_status) {
+            // Only once it is oodtool: before its exec the child still
+            // shares this process's memory.
+            let field = |name: &str| {
+                text.lines()
+                    .find_map(|l| l.strip_prefix(name))
+                    .map(str::trim)
+            };
+            if field("Name:") == Some("oodtool") {
+                if let Some(kb) = field("VmHWM:")
+                    .and_then(|v| v.trim_end_matches("kB").trim().parse::<u64>().ok())
+                {
+                    peak = peak.max(kb * 1024);
+                }
+            }
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    assert!(peak > 0, "no reading of the child's memory");
+    (status, peak, reader.join().unwrap())
 }
 
 const IMAGE: usize = 32 * 32 * 3;
@@ -409,7 +423,8 @@ fn encode_reads_a_zip64_file_over_4_gib_in_the_memory_of_a_1_gib_one() {
         big.1 as f64 / 1e6,
         big.0 as f64 / 1e9
     );
-    // The file is 4.4 times larger; the memory must not follow it. (Under
-    // load the larger run has peaked up to 11% lower, never higher.)
-    assert!(ratio <= 1.10, "peak RSS {small:?} against {big:?}");
+    assert!(
+        (ratio - 1.0).abs() <= 0.10,
+        "peak RSS {small:?} against {big:?}"
+    );
 }

@@ -221,32 +221,68 @@ impl NpyRows {
         Ok(())
     }
 
-    /// The next `count` rows as f32, from float32 or float64.
-    pub fn read_f32(&mut self, count: usize, scratch: &mut Vec<u8>) -> Result<Vec<f32>> {
+    /// The next `count` rows as f32 (from float32 or float64), into `out`.
+    pub fn read_f32(
+        &mut self,
+        count: usize,
+        scratch: &mut Vec<u8>,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
         scratch.clear();
         self.read_rows(count, scratch)?;
         let be = header::big_endian(&self.header.descr);
-        Ok(match &self.header.descr[1..] {
-            "f4" => decode(scratch, be, f32::from_le_bytes, f32::from_be_bytes),
-            _ => decode(scratch, be, f64::from_le_bytes, f64::from_be_bytes)
-                .into_iter()
-                .map(|v| v as f32)
-                .collect(),
-        })
+        out.clear();
+        match &self.header.descr[1..] {
+            "f4" => decode(
+                scratch,
+                be,
+                f32::from_le_bytes,
+                f32::from_be_bytes,
+                |v| v,
+                out,
+            ),
+            _ => decode(
+                scratch,
+                be,
+                f64::from_le_bytes,
+                f64::from_be_bytes,
+                |v| v as f32,
+                out,
+            ),
+        }
+        Ok(())
     }
 
-    /// The next `count` rows as i64, from int64 or int32.
-    pub fn read_i64(&mut self, count: usize, scratch: &mut Vec<u8>) -> Result<Vec<i64>> {
+    /// The next `count` rows as i64 (from int64 or int32), into `out`.
+    pub fn read_i64(
+        &mut self,
+        count: usize,
+        scratch: &mut Vec<u8>,
+        out: &mut Vec<i64>,
+    ) -> Result<()> {
         scratch.clear();
         self.read_rows(count, scratch)?;
         let be = header::big_endian(&self.header.descr);
-        Ok(match &self.header.descr[1..] {
-            "i8" => decode(scratch, be, i64::from_le_bytes, i64::from_be_bytes),
-            _ => decode(scratch, be, i32::from_le_bytes, i32::from_be_bytes)
-                .into_iter()
-                .map(i64::from)
-                .collect(),
-        })
+        out.clear();
+        match &self.header.descr[1..] {
+            "i8" => decode(
+                scratch,
+                be,
+                i64::from_le_bytes,
+                i64::from_be_bytes,
+                |v| v,
+                out,
+            ),
+            _ => decode(
+                scratch,
+                be,
+                i32::from_le_bytes,
+                i32::from_be_bytes,
+                i64::from,
+                out,
+            ),
+        }
+        Ok(())
     }
 
     /// True for a float32 or float64 entry.
@@ -260,22 +296,17 @@ impl NpyRows {
     }
 }
 
-/// Values of `N` bytes each, in the entry's byte order.
-fn decode<const N: usize, T>(
+/// Values of `N` bytes each, in the entry's byte order, appended to `out`.
+fn decode<const N: usize, T, U>(
     bytes: &[u8],
     big_endian: bool,
     le: fn([u8; N]) -> T,
     be: fn([u8; N]) -> T,
-) -> Vec<T> {
-    bytes
-        .chunks_exact(N)
-        .map(|b| {
-            let b: [u8; N] = b.try_into().expect("chunks of N bytes");
-            if big_endian {
-                be(b)
-            } else {
-                le(b)
-            }
-        })
-        .collect()
+    widen: fn(T) -> U,
+    out: &mut Vec<U>,
+) {
+    out.extend(bytes.chunks_exact(N).map(|b| {
+        let b: [u8; N] = b.try_into().expect("chunks of N bytes");
+        widen(if big_endian { be(b) } else { le(b) })
+    }));
 }

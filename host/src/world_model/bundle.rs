@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use ort::session::Session;
-use ort::value::{Outlet, Tensor, TensorElementType};
+use ort::value::{Outlet, Tensor, TensorElementType, TensorRef};
 use sha2::{Digest, Sha256};
 
 use std::collections::BTreeMap;
@@ -440,9 +440,10 @@ impl Bundle {
             let mut shape = vec![n];
             shape.extend(&o.shape);
             let name = m.encoder.observation_inputs[&o.name].clone();
+            // Views of the caller's rows: an image batch is not copied.
             let value = match data {
-                ObsData::F32(d) => Tensor::from_array((shape, d.to_vec())).map(|t| t.into()),
-                ObsData::U8(d) => Tensor::from_array((shape, d.to_vec())).map(|t| t.into()),
+                ObsData::F32(d) => TensorRef::from_array_view((shape, *d)).map(|t| t.into()),
+                ObsData::U8(d) => TensorRef::from_array_view((shape, *d)).map(|t| t.into()),
             }
             .map_err(|e| Error::Runtime(e.to_string()))?;
             inputs.push((name, value));

@@ -126,9 +126,12 @@ fn run(
     let mut out_of_bounds = 0;
     report.stage("encoding", n);
     std::thread::scope(|scope| {
+        // Chunks go to the encoder one at a time, and come back to be
+        // refilled: two are in flight, and their buffers are allocated once.
         let (tx, rx) = std::sync::mpsc::sync_channel(0);
+        let (back, returned) = std::sync::mpsc::sync_channel::<steps::Steps>(2);
         scope.spawn(move || loop {
-            let next = reader.next_chunk().transpose();
+            let next = reader.next_chunk(returned.try_recv().ok()).transpose();
             let stop = !matches!(next, Some(Ok(_)));
             if let Some(next) = next {
                 if tx.send(next).is_err() {
@@ -142,7 +145,8 @@ fn run(
         for steps in rx {
             let steps = steps?;
             let done = (steps.first + steps.len) as u64;
-            let batch = stream.push(bundle, steps)?;
+            let batch = stream.push(bundle, &steps)?;
+            let _ = back.try_send(steps);
             out_of_bounds += batch
                 .u
                 .chunks_exact(c.dim)

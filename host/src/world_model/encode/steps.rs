@@ -68,13 +68,14 @@ fn open(npz: &Npz, key: &str) -> Result<NpyRows> {
 /// must be consecutive. Returns (episodes, transitions).
 fn scan_episodes(path: &Path, n: usize) -> Result<(usize, usize)> {
     let mut ids = NpyRows::open(path, "episode")?;
-    let mut scratch = Vec::new();
+    let (mut scratch, mut chunk) = (Vec::new(), Vec::new());
     let mut seen = HashSet::new();
     let (mut transitions, mut last) = (0usize, None);
     let mut row = 0usize;
     while row < n {
         let count = (n - row).min(1 << 16);
-        for (k, id) in ids.read_i64(count, &mut scratch)?.into_iter().enumerate() {
+        ids.read_i64(count, &mut scratch, &mut chunk)?;
+        for (k, &id) in chunk.iter().enumerate() {
             if last == Some(id) {
                 transitions += 1;
             } else if !seen.insert(id) {
@@ -232,40 +233,48 @@ impl StepReader {
         }
     }
 
-    /// The next chunk of steps, `None` after the last.
-    pub fn next_chunk(&mut self) -> Result<Option<Steps>> {
+    /// The next chunk of steps, `None` after the last; refills `reuse` (a
+    /// chunk the caller is done with) where given, so that a run of chunks
+    /// allocates its buffers once.
+    pub fn next_chunk(&mut self, reuse: Option<Steps>) -> Result<Option<Steps>> {
         let len = self.chunk_steps().min(self.steps - self.next);
         if len == 0 {
             return Ok(None);
         }
-        let u = self.u.read_f32(len, &mut self.scratch)?;
-        let episode = self.episode.read_i64(len, &mut self.scratch)?;
-        let mut obs = Vec::with_capacity(self.obs.len());
-        for (rows, dtype) in &mut self.obs {
-            obs.push(match dtype {
-                Dtype::Float32 => Gathered::F32(rows.read_f32(len, &mut self.scratch)?),
-                Dtype::Uint8 => {
-                    let mut bytes = Vec::new();
-                    rows.read_rows(len, &mut bytes)?;
-                    Gathered::U8(bytes)
+        let mut steps = reuse.unwrap_or_else(|| Steps {
+            first: 0,
+            len: 0,
+            u: Vec::new(),
+            episode: Vec::new(),
+            obs: self
+                .obs
+                .iter()
+                .map(|(_, d)| match d {
+                    Dtype::Float32 => Gathered::F32(Vec::new()),
+                    Dtype::Uint8 => Gathered::U8(Vec::new()),
+                })
+                .collect(),
+            pass: vec![Vec::new(); self.pass.len()],
+        });
+        self.u.read_f32(len, &mut self.scratch, &mut steps.u)?;
+        self.episode
+            .read_i64(len, &mut self.scratch, &mut steps.episode)?;
+        for ((rows, _), buf) in self.obs.iter_mut().zip(&mut steps.obs) {
+            match buf {
+                Gathered::F32(v) => rows.read_f32(len, &mut self.scratch, v)?,
+                Gathered::U8(v) => {
+                    v.clear();
+                    rows.read_rows(len, v)?;
                 }
-            });
+            }
         }
-        let mut pass = Vec::with_capacity(self.pass.len());
-        for rows in &mut self.pass {
-            let mut bytes = Vec::new();
-            rows.read_rows(len, &mut bytes)?;
-            pass.push(bytes);
+        for (rows, buf) in self.pass.iter_mut().zip(&mut steps.pass) {
+            buf.clear();
+            rows.read_rows(len, buf)?;
         }
-        let first = self.next;
+        steps.first = self.next;
+        steps.len = len;
         self.next += len;
-        Ok(Some(Steps {
-            first,
-            len,
-            u,
-            episode,
-            obs,
-            pass,
-        }))
+        Ok(Some(steps))
     }
 }

@@ -140,12 +140,12 @@ impl Stream {
     }
 
     /// The transitions that end in this chunk, with their predictions.
-    pub fn push(&mut self, bundle: &mut Bundle, steps: Steps) -> Result<Batch> {
+    pub fn push(&mut self, bundle: &mut Bundle, steps: &Steps) -> Result<Batch> {
         let (dz, du) = (self.dz, self.du);
         let z = if bundle.is_recurrent() {
-            self.encode_recurrent(bundle, &steps)?
+            self.encode_recurrent(bundle, steps)?
         } else {
-            self.encode_markov(bundle, &steps)?
+            self.encode_markov(bundle, steps)?
         };
         let mut b = Batch {
             z: Vec::new(),
