@@ -11,27 +11,24 @@
 //! median of REPEATS calls. Training: 3 epochs of 4096 samples at batch 256
 //! (no held-out part, so no early stop); JAX's figure leaves out its compile.
 //! Rounds alternate oodtool and JAX so both see the same load; the figure
-//! is the median over ROUNDS of the time ratio oodtool / JAX (below 1:
-//! oodtool is faster). Run with `make bench`, or set OODTOOL_PYTHON to a
-//! Python with JAX and optax.
+//! is the time ratio oodtool / JAX (below 1: oodtool is faster) as the
+//! ratio of medians over ROUNDS with a 95% bootstrap interval, against the
+//! limits of the performance issue (training 1.05, scoring 0.67). Run with
+//! `make bench`, or set OODTOOL_PYTHON to a Python with JAX and optax.
 
 use std::time::Instant;
 
 use oodtool_sdk::{NoProgress, PluginLibrary as Library, SurrogateInstance as Detector};
+use oodtool_tests::stats::{median, ratio_interval};
 use oodtool_tests::{profile_dir, registry_in, Set};
 
 const DZ: usize = 64;
 const DU: usize = 2;
 const REPEATS: usize = 21;
-const ROUNDS: usize = 3;
+const ROUNDS: usize = 7;
 const TRAIN_N: usize = 4096;
 const EPOCHS: usize = 3;
 const BATCH: usize = 256;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 fn jax(args: &[String]) -> Option<f64> {
     oodtool_tests::python_reference("bench_surrogates_reference.py", args)?["seconds"].as_f64()
@@ -65,15 +62,14 @@ fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case
     Case {
         label: format!("{label} score, batch {batch}"),
         ours: Box::new(move || {
-            median(
-                (0..REPEATS)
-                    .map(|_| {
-                        let t = Instant::now();
-                        d.score(&q.view(), &mut out).unwrap();
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            )
+            let times: Vec<f64> = (0..REPEATS)
+                .map(|_| {
+                    let t = Instant::now();
+                    d.score(&q.view(), &mut out).unwrap();
+                    t.elapsed().as_secs_f64()
+                })
+                .collect();
+            median(&times)
         }),
         jax,
     }
@@ -150,31 +146,39 @@ fn main() {
         .filter(|a| !a.starts_with('-'))
         .collect();
     cases.retain(|c| only.iter().all(|o| c.label.contains(o.as_str())));
-    println!("oodtool vs JAX, median over {ROUNDS} alternating rounds (Dz = {DZ}, Du = {DU}):");
+    println!(
+        "oodtool vs JAX, {ROUNDS} alternating rounds (Dz = {DZ}, Du = {DU}); time ratio oodtool / JAX, ratio of medians with a 95% bootstrap interval, limit on its upper end:"
+    );
     for mut c in cases {
-        let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut ours, mut theirs) = (Vec::new(), Vec::new());
         for _ in 0..ROUNDS {
-            let o = (c.ours)();
-            ours.push(o);
+            ours.push((c.ours)());
             if let Some(j) = jax(&c.jax) {
                 theirs.push(j);
-                ratios.push(o / j);
             }
         }
-        if ratios.is_empty() {
+        if theirs.len() < ROUNDS {
             println!(
                 "  {:<36} oodtool {:>10.3} ms   (no JAX reference: set OODTOOL_PYTHON)",
                 c.label,
-                median(ours) * 1e3
+                median(&ours) * 1e3
             );
-        } else {
-            println!(
-                "  {:<36} oodtool {:>10.3} ms   jax {:>10.3} ms   ratio oodtool/jax {:.2}",
-                c.label,
-                median(ours) * 1e3,
-                median(theirs) * 1e3,
-                median(ratios)
-            );
+            continue;
         }
+        let (lo, hi) = ratio_interval(&ours, &theirs);
+        // Training must reach JAX's time; scoring must take two thirds of it.
+        let limit = if c.label.contains("train") {
+            1.05
+        } else {
+            0.67
+        };
+        println!(
+            "  {:<36} oodtool {:>10.3} ms   jax {:>10.3} ms   {:.2} [{lo:.2}, {hi:.2}]  (limit {limit}: {})",
+            c.label,
+            median(&ours) * 1e3,
+            median(&theirs) * 1e3,
+            median(&ours) / median(&theirs),
+            if hi <= limit { "met" } else { "not met" }
+        );
     }
 }
