@@ -127,8 +127,14 @@ impl Npz {
             .map_err(|problem| Error::input(&self.path, format!("key `{key}`: {problem}")))
     }
 
-    pub(crate) fn require(&self, key: &str) -> Result<()> {
+    fn require(&self, key: &str) -> Result<()> {
         self.guard(key)?;
+        self.present(key)
+    }
+
+    /// Refuses a missing key, naming the keys the file holds; checks nothing
+    /// else (for readers that stream an entry rather than allocate it).
+    pub(crate) fn present(&self, key: &str) -> Result<()> {
         if self.has(key) {
             Ok(())
         } else {

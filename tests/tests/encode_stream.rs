@@ -74,7 +74,10 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 fn a_streamed_encoding_matches_the_bundle_step_by_step_across_chunks() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    for (fixture, compressed) in [("mlp", false), ("rssm", true)] {
+    // mlp with the default chunks (8192 steps); the recurrent rssm, whose
+    // default chunk would hold the whole file, capped at 1000 steps a chunk
+    // (ragged encoder batches, and the long episode across nine chunks).
+    for (fixture, compressed, cap) in [("mlp", false, None), ("rssm", true, Some("1000"))] {
         let bundle_dir = model_fixture(fixture);
         let mut bundle = Bundle::open(&bundle_dir, BundleOptions::default()).unwrap();
         let (dz, du) = (bundle.dz(), bundle.du());
@@ -106,18 +109,20 @@ fn a_streamed_encoding_matches_the_bundle_step_by_step_across_chunks() {
             w.finish().unwrap();
         }
         let out = d.join(format!("{fixture}_lat.npz"));
-        let o = oodtool(
-            d,
-            &[
-                "encode",
-                "--model",
-                bundle_dir.to_str().unwrap(),
-                "--obs",
-                obs_path.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        );
+        let mut cmd = std::process::Command::new(oodtool_tests::oodtool_bin());
+        cmd.current_dir(d).args([
+            "encode",
+            "--model",
+            bundle_dir.to_str().unwrap(),
+            "--obs",
+            obs_path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        if let Some(cap) = cap {
+            cmd.env("OODTOOL_ENCODE_CHUNK_STEPS", cap);
+        }
+        let o = cmd.output().unwrap();
         assert!(o.status.success(), "{fixture}: {}", stderr(&o));
 
         let want = stepwise(&mut bundle, &obs, &u, &episode);
@@ -427,4 +432,118 @@ fn encode_reads_a_zip64_file_over_4_gib_in_the_memory_of_a_1_gib_one() {
         (ratio - 1.0).abs() <= 0.10,
         "peak RSS {small:?} against {big:?}"
     );
+}
+
+/// An observation file for a float-observation fixture: `n` steps in one
+/// episode, an int64 `label` per step, and whatever else `extra` adds.
+fn float_obs(path: &Path, n: usize, extra: impl FnOnce(&mut NpzWriter<File>)) {
+    let mut w = NpzWriter::new(File::create(path).unwrap());
+    w.add_array(
+        "obs",
+        &Array2::from_shape_fn((n, 6), |(i, j)| ((i * 6 + j) % 97) as f32 * 0.02),
+    )
+    .unwrap();
+    w.add_array("u", &Array2::<f32>::zeros((n, 2))).unwrap();
+    w.add_array("episode", &Array1::<i64>::zeros(n)).unwrap();
+    w.add_array("label", &Array1::from_shape_fn(n, |i| i as i64 * 3))
+        .unwrap();
+    extra(&mut w);
+    w.finish().unwrap();
+}
+
+#[test]
+fn sampled_successors_carry_their_rows_and_a_passthrough_entry_is_checksummed_to_its_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let noisy = model_fixture("noisy");
+    // 4097 steps in one episode: the last transition is row 4095, so the
+    // passthrough rows picked end a row before the entry does.
+    let n = 4097;
+    float_obs(&d.join("obs.npz"), n, |_| {});
+    let encode = |obs: &str| {
+        oodtool(
+            d,
+            &[
+                "encode",
+                "--model",
+                noisy.to_str().unwrap(),
+                "--obs",
+                obs,
+                "--out",
+                "lat.npz",
+                "--samples",
+                "3",
+            ],
+        )
+    };
+    let o = encode("obs.npz");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut lat = NpzReader::new(File::open(d.join("lat.npz")).unwrap()).unwrap();
+    let label = read_i64(&mut lat, "label");
+    let sample = read_i64(&mut lat, "sample");
+    assert_eq!(label.len(), (n - 1) * 3);
+    for (k, (&l, &s)) in label.iter().zip(&sample).enumerate() {
+        assert_eq!((l, s), ((k / 3) as i64 * 3, (k % 3) as i64));
+    }
+
+    // A flipped bit in the label entry's last row, which no transition uses.
+    let mut bytes = std::fs::read(d.join("obs.npz")).unwrap();
+    let at = bytes.windows(9).position(|w| w == b"label.npy").unwrap();
+    let last = at + 9 + 128 + (n - 1) * 8;
+    bytes[last] ^= 0x01;
+    File::create(d.join("bad.npz"))
+        .unwrap()
+        .write_all(&bytes)
+        .unwrap();
+    std::fs::remove_file(d.join("lat.npz")).unwrap();
+    let o = encode("bad.npz");
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("key `label`") && stderr(&o).contains("checksum"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!d.join("lat.npz").exists());
+}
+
+#[test]
+fn shapes_pass_through_whole_and_what_is_not_per_step_is_left_out_whatever_its_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mlp = model_fixture("mlp");
+    let n = 300;
+    float_obs(&d.join("obs.npz"), n, |w| {
+        w.add_array("empty", &Array2::<f32>::zeros((n, 0))).unwrap();
+        // Not per step, and Fortran-ordered: left out, as before.
+        w.add_array(
+            "calib",
+            &Array2::from_shape_fn((3, 4).f(), |(i, j)| (i + j) as f64),
+        )
+        .unwrap();
+        w.add_array("meta.scalar", &ndarray::arr0(7u8)).unwrap();
+        w.add_array("meta.grid", &Array2::<u8>::zeros((3, 0)))
+            .unwrap();
+    });
+    let o = oodtool(
+        d,
+        &[
+            "encode",
+            "--model",
+            mlp.to_str().unwrap(),
+            "--obs",
+            "obs.npz",
+            "--out",
+            "lat.npz",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut lat = NpzReader::new(File::open(d.join("lat.npz")).unwrap()).unwrap();
+    let names = lat.names().unwrap();
+    assert!(!names.iter().any(|k| k == "calib"), "{names:?}");
+    let empty: ArrayD<f32> = lat.by_name("empty").unwrap();
+    assert_eq!(empty.shape(), &[n - 1, 0]);
+    let scalar: ArrayD<u8> = lat.by_name("meta.scalar").unwrap();
+    assert_eq!((scalar.shape(), scalar.iter().next()), (&[][..], Some(&7)));
+    let grid: ArrayD<u8> = lat.by_name("meta.grid").unwrap();
+    assert_eq!(grid.shape(), &[3, 0]);
 }

@@ -17,10 +17,11 @@ pub struct NpyHeader {
 /// Bytes per element of a plain (non-structured) descriptor; `None` for
 /// Python objects and for what is not a descriptor.
 pub fn item_size(descr: &str) -> Option<u64> {
-    let d = descr.trim_start_matches(['<', '>', '|', '=']);
+    let d = type_code(descr);
     let kind = d.chars().next()?;
-    let digits: String = d[1..].chars().take_while(char::is_ascii_digit).collect();
-    let rest = &d[1 + digits.len()..];
+    let after = &d[kind.len_utf8()..];
+    let digits: String = after.chars().take_while(char::is_ascii_digit).collect();
+    let rest = &after[digits.len()..];
     let n: u64 = digits.parse().ok()?;
     let unit_ok = rest.is_empty() || (matches!(kind, 'M' | 'm') && rest.starts_with('['));
     match kind {
@@ -29,6 +30,11 @@ pub fn item_size(descr: &str) -> Option<u64> {
         'U' if unit_ok => n.checked_mul(4),
         _ => None,
     }
+}
+
+/// The descriptor without its byte-order character: `f4` for `<f4` or `f4`.
+pub fn type_code(descr: &str) -> &str {
+    descr.trim_start_matches(['<', '>', '|', '='])
 }
 
 /// True when the descriptor's bytes are big-endian.
@@ -50,7 +56,11 @@ fn parse_dict(dict: &str) -> Result<(String, bool, Vec<u64>), String> {
     let descr = descr
         .strip_prefix('\'')
         .and_then(|d| d.find('\'').map(|end| d[..end].to_owned()))
-        .ok_or("its dtype is structured (a record type), which oodtool does not read")?;
+        .ok_or(if descr.starts_with('[') {
+            "its dtype is structured (a record type), which oodtool does not read"
+        } else {
+            "its header's `descr` is not a dtype oodtool reads"
+        })?;
     let fortran = value(dict, "fortran_order").ok_or("its header has no `fortran_order`")?;
     let fortran_order = if fortran.starts_with("True") {
         true
@@ -162,6 +172,8 @@ mod tests {
         assert_eq!(item_size("<M8[ns]"), Some(8));
         assert_eq!(item_size("|O"), None);
         assert_eq!(item_size("<f4x"), None);
+        assert_eq!(item_size("f4"), Some(4));
+        assert_eq!(item_size("é4"), None);
     }
 
     #[test]

@@ -15,6 +15,6 @@ mod header;
 mod read;
 mod write;
 
-pub use header::{item_size, NpyHeader};
+pub use header::{item_size, type_code, NpyHeader};
 pub use read::NpyRows;
 pub use write::{text_column, write_npz, Column};

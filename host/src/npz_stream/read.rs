@@ -108,11 +108,6 @@ impl NpyRows {
                 header.descr
             ))
         })?;
-        if header.fortran_order && header.shape.len() > 1 {
-            return Err(bad(
-                "it is stored in Fortran order, which cannot be read a row at a time; save it with np.ascontiguousarray".into(),
-            ));
-        }
         let (rows, row_items) = match header.shape.split_first() {
             Some((&rows, rest)) => (rows, rest.iter().try_fold(1u64, |a, &d| a.checked_mul(d))),
             None => (1, Some(1)),
@@ -123,11 +118,11 @@ impl NpyRows {
             .ok_or_else(|| bad(format!("its shape {:?} overflows", header.shape)))?;
         let needed = rows
             .checked_mul(row_bytes as u64)
-            .and_then(|d| d.checked_add(header.len))
             .ok_or_else(|| bad(format!("its shape {:?} overflows", header.shape)))?;
-        if needed > size {
+        let available = size.saturating_sub(header.len);
+        if needed > available {
             return Err(bad(format!(
-                "its header declares the shape {:?} of {}, {needed} bytes with the header, but the entry holds {size} (truncated or corrupt)",
+                "its header declares the shape {:?} of {}, {needed} bytes, but the entry holds {available} (truncated or corrupt)",
                 header.shape, header.descr
             )));
         }
@@ -149,6 +144,34 @@ impl NpyRows {
 
     pub fn key(&self) -> &str {
         &self.key
+    }
+
+    /// Refuses an entry whose rows are not contiguous bytes: Fortran order
+    /// with more than one row and more than one value a row.
+    pub fn require_c_order(&self) -> Result<()> {
+        let values_per_row: u64 = self.row_shape().iter().product();
+        if self.header.fortran_order && self.rows > 1 && values_per_row > 1 {
+            return Err(Error::input(
+                &self.path,
+                format!(
+                    "key `{}`: it is stored in Fortran order, which cannot be read a row at a time; save it with np.ascontiguousarray",
+                    self.key
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Reads and drops the rows left, so that the checksum is checked.
+    pub fn read_rest(&mut self) -> Result<()> {
+        let mut buf = Vec::new();
+        while self.done < self.rows {
+            let count =
+                ((self.rows - self.done) as usize).min((BUFFER / self.row_bytes.max(1)).max(1));
+            buf.clear();
+            self.read_rows(count, &mut buf)?;
+        }
+        Ok(())
     }
 
     pub fn descr(&self) -> &str {
@@ -175,6 +198,7 @@ impl NpyRows {
     /// Appends the next `count` rows' bytes to `out`. After the last row the
     /// entry's checksum is checked, so corrupt data is an error, not values.
     pub fn read_rows(&mut self, count: usize, out: &mut Vec<u8>) -> Result<()> {
+        self.require_c_order()?;
         let count = count as u64;
         if count > self.rows - self.done {
             return Err(Error::Internal(format!(
@@ -232,7 +256,7 @@ impl NpyRows {
         self.read_rows(count, scratch)?;
         let be = header::big_endian(&self.header.descr);
         out.clear();
-        match &self.header.descr[1..] {
+        match header::type_code(&self.header.descr) {
             "f4" => decode(
                 scratch,
                 be,
@@ -264,7 +288,7 @@ impl NpyRows {
         self.read_rows(count, scratch)?;
         let be = header::big_endian(&self.header.descr);
         out.clear();
-        match &self.header.descr[1..] {
+        match header::type_code(&self.header.descr) {
             "i8" => decode(
                 scratch,
                 be,
@@ -287,12 +311,12 @@ impl NpyRows {
 
     /// True for a float32 or float64 entry.
     pub fn is_float(&self) -> bool {
-        matches!(&self.header.descr[1..], "f4" | "f8")
+        matches!(header::type_code(&self.header.descr), "f4" | "f8")
     }
 
     /// True for an int64 or int32 entry.
     pub fn is_int(&self) -> bool {
-        matches!(&self.header.descr[1..], "i8" | "i4")
+        matches!(header::type_code(&self.header.descr), "i8" | "i4")
     }
 }
 

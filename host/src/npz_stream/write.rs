@@ -24,6 +24,8 @@ pub struct Column {
     row_shape: Vec<u64>,
     row_bytes: u64,
     rows: u64,
+    /// A 0-d array (shape `()`), which holds one value.
+    scalar: bool,
     spool: BufWriter<File>,
 }
 
@@ -40,27 +42,38 @@ impl Column {
             row_shape: row_shape.to_vec(),
             row_bytes: row_shape.iter().product::<u64>() * item,
             rows: 0,
+            scalar: false,
             spool: BufWriter::with_capacity(1 << 20, spool),
         })
     }
 
-    /// Appends whole rows of raw bytes in the column's dtype.
-    pub fn push_bytes(&mut self, bytes: &[u8]) -> std::io::Result<()> {
-        debug_assert_eq!(bytes.len() as u64 % self.row_bytes.max(1), 0);
-        self.rows += bytes.len() as u64 / self.row_bytes.max(1);
+    /// A 0-d column: one value of `descr`, written with shape `()`.
+    pub fn scalar(dir: &Path, key: &str, descr: &str) -> Result<Column> {
+        let mut c = Column::new(dir, key, descr, &[])?;
+        c.scalar = true;
+        Ok(c)
+    }
+
+    /// Appends `rows` whole rows of raw bytes in the column's dtype (the
+    /// count is explicit, so that rows of zero bytes count too).
+    pub fn push_rows(&mut self, bytes: &[u8], rows: u64) -> std::io::Result<()> {
+        debug_assert_eq!(bytes.len() as u64, rows * self.row_bytes);
+        self.rows += rows;
         self.spool.write_all(bytes)
     }
 
     /// Appends rows of a `<f4` column.
     pub fn push_f32(&mut self, values: &[f32]) -> std::io::Result<()> {
         let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.push_bytes(&bytes)
+        let rows = bytes.len() as u64 / self.row_bytes.max(1);
+        self.push_rows(&bytes, rows)
     }
 
     /// Appends rows of a `<i8` column.
     pub fn push_i64(&mut self, values: &[i64]) -> std::io::Result<()> {
         let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.push_bytes(&bytes)
+        let rows = bytes.len() as u64 / self.row_bytes.max(1);
+        self.push_rows(&bytes, rows)
     }
 
     pub fn key(&self) -> &str {
@@ -72,6 +85,9 @@ impl Column {
     }
 
     fn shape(&self) -> Vec<u64> {
+        if self.scalar {
+            return Vec::new();
+        }
         std::iter::once(self.rows)
             .chain(self.row_shape.iter().copied())
             .collect()
@@ -81,7 +97,7 @@ impl Column {
 /// A 1-D column of UTF-8 text, as the `meta.` entries hold it.
 pub fn text_column(dir: &Path, key: &str, text: &str) -> Result<Column> {
     let mut c = Column::new(dir, key, "|u1", &[])?;
-    c.push_bytes(text.as_bytes())
+    c.push_rows(text.as_bytes(), text.len() as u64)
         .map_err(|e| Error::io(dir, "cannot write a temporary file in", e))?;
     Ok(c)
 }

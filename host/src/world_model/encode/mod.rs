@@ -305,10 +305,15 @@ fn meta_columns(bundle: &Bundle, obs_path: &Path, npz: &Npz, dir: &Path) -> Resu
             continue;
         }
         let mut rows = NpyRows::open(obs_path, key)?;
-        let mut c = Column::new(dir, key, rows.descr(), rows.row_shape())?;
+        rows.require_c_order()?;
+        let mut c = if rows.shape().is_empty() {
+            Column::scalar(dir, key, rows.descr())?
+        } else {
+            Column::new(dir, key, rows.descr(), rows.row_shape())?
+        };
         let mut bytes = Vec::new();
         rows.read_rows(rows.rows() as usize, &mut bytes)?;
-        c.push_bytes(&bytes)
+        c.push_rows(&bytes, rows.rows())
             .map_err(|e| Error::io(dir, "cannot write a temporary file in", e))?;
         out.push(c);
     }
@@ -347,7 +352,7 @@ pub fn encode_file(
                     .push(&b.z, &b.u, &b.z_pred, &b.z_next, &b.episode, &b.t)
                     .map_err(spool)?;
                 for (c, bytes) in pass.iter_mut().zip(&b.pass) {
-                    c.push_bytes(bytes).map_err(spool)?;
+                    c.push_rows(bytes, b.rows.len() as u64).map_err(spool)?;
                 }
                 Ok(())
             })?;
@@ -390,32 +395,34 @@ pub fn encode_file(
 }
 
 /// The rows at `index` (ascending, repeats allowed) of an entry, streamed
-/// a block of rows at a time.
+/// about 8 MiB of rows at a time; the rest of the entry is read too, for
+/// its checksum.
 fn select_rows(mut rows: NpyRows, index: &[usize], dir: &Path) -> Result<Column> {
-    const BLOCK: usize = 4096;
+    rows.require_c_order()?;
     let mut c = Column::new(dir, rows.key(), rows.descr(), rows.row_shape())?;
     let (w, total) = (rows.row_bytes(), rows.rows() as usize);
-    let (mut buf, mut at, mut picked) = (Vec::new(), 0usize, Vec::new());
-    for group in index.chunk_by(|a, b| b / BLOCK == a / BLOCK) {
+    let block = ((8 << 20) / w.max(1)).max(1);
+    let spool = |e: std::io::Error| Error::io(dir, "cannot write a temporary file in", e);
+    let (mut buf, mut at) = (Vec::new(), 0usize);
+    for group in index.chunk_by(|a, b| b / block == a / block) {
         let (start, end) = (
-            group[0] / BLOCK * BLOCK,
-            ((group[0] / BLOCK + 1) * BLOCK).min(total),
+            group[0] / block * block,
+            ((group[0] / block + 1) * block).min(total),
         );
         while at < start {
             buf.clear();
-            let skip = (start - at).min(BLOCK);
+            let skip = (start - at).min(block);
             rows.read_rows(skip, &mut buf)?;
             at += skip;
         }
         buf.clear();
         rows.read_rows(end - at, &mut buf)?;
-        picked.clear();
         for &i in group {
-            picked.extend_from_slice(&buf[(i - at) * w..(i - at + 1) * w]);
+            c.push_rows(&buf[(i - at) * w..(i - at + 1) * w], 1)
+                .map_err(spool)?;
         }
-        c.push_bytes(&picked)
-            .map_err(|e| Error::io(dir, "cannot write a temporary file in", e))?;
         at = end;
     }
+    rows.read_rest()?;
     Ok(c)
 }

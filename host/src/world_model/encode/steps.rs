@@ -9,15 +9,21 @@ use std::path::Path;
 use super::super::manifest::Dtype;
 use super::super::Bundle;
 use crate::npz::{self, Npz};
-use crate::npz_stream::NpyRows;
+use crate::npz_stream::{type_code, NpyRows};
 use crate::{Error, Result};
 
 /// About this much of the file is in memory per chunk (two chunks are in
-/// flight: one read while the other is encoded); small beside what ONNX
-/// Runtime holds, so that the peak does not depend on the reader's timing.
+/// flight: one read while the other is encoded).
 const CHUNK_BYTES: usize = 8 << 20;
 /// At most this many steps per chunk, whatever their size.
 const CHUNK_STEPS: usize = 8 * super::BATCH;
+/// A recurrent encoder batches step t of the episodes in one chunk, so its
+/// chunks are larger: more episodes side by side, fewer, fuller batches.
+const RECURRENT_CHUNK_BYTES: usize = 64 << 20;
+const RECURRENT_CHUNK_STEPS: usize = 1 << 20;
+/// Caps the steps per chunk (for less memory with very large observations;
+/// the tests use it to put chunk boundaries inside episodes).
+pub const CHUNK_STEPS_VAR: &str = "OODTOOL_ENCODE_CHUNK_STEPS";
 
 /// One observation's rows for an encoder call.
 pub(crate) enum Gathered {
@@ -45,6 +51,8 @@ pub(super) struct PassKey {
 
 /// The file's entries, opened and checked, read in step order.
 pub(super) struct StepReader {
+    recurrent: bool,
+    cap: Option<usize>,
     pub steps: usize,
     pub episodes: usize,
     pub transitions: usize,
@@ -59,9 +67,14 @@ pub(super) struct StepReader {
     scratch: Vec<u8>,
 }
 
+/// An entry to stream: present, with contiguous rows. Its size is checked
+/// against the entry's bytes, not against memory, since it is never held
+/// whole.
 fn open(npz: &Npz, key: &str) -> Result<NpyRows> {
-    npz.require(key)?;
-    NpyRows::open(npz.path(), key)
+    npz.present(key)?;
+    let rows = NpyRows::open(npz.path(), key)?;
+    rows.require_c_order()?;
+    Ok(rows)
 }
 
 /// Walks the episode ids once, without keeping them: steps of one episode
@@ -151,8 +164,8 @@ impl StepReader {
         for o in &bundle.manifest.observations {
             let rows = open(npz, &o.name)?;
             let fits = match o.dtype {
-                Dtype::Float32 => rows.descr().get(1..) == Some("f4"),
-                Dtype::Uint8 => rows.descr().get(1..) == Some("u1"),
+                Dtype::Float32 => type_code(rows.descr()) == "f4",
+                Dtype::Uint8 => type_code(rows.descr()) == "u1",
             };
             if !fits {
                 return Err(Error::input(
@@ -190,11 +203,12 @@ impl StepReader {
         let (mut pass, mut pass_keys) = (Vec::new(), Vec::new());
         if passthrough {
             for key in unused.iter().filter(|k| !npz::is_meta(k)) {
-                let rows = open(npz, key)?;
+                let rows = NpyRows::open(npz.path(), key)?;
                 // Only per-step arrays have a row for each transition.
                 if rows.shape().is_empty() || rows.rows() as usize != n {
                     continue;
                 }
+                rows.require_c_order()?;
                 pass_keys.push(PassKey {
                     key: key.clone(),
                     descr: rows.descr().to_owned(),
@@ -203,7 +217,13 @@ impl StepReader {
                 pass.push(rows);
             }
         }
+        let cap = std::env::var(CHUNK_STEPS_VAR)
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .filter(|&c| c > 0);
         Ok(StepReader {
+            recurrent: bundle.is_recurrent(),
+            cap,
             steps: n,
             episodes,
             transitions,
@@ -224,13 +244,19 @@ impl StepReader {
             + self.episode.row_bytes()
             + self.obs.iter().map(|(r, _)| r.row_bytes()).sum::<usize>()
             + self.pass.iter().map(NpyRows::row_bytes).sum::<usize>();
-        let steps = (CHUNK_BYTES / per_step.max(1)).clamp(1, CHUNK_STEPS);
+        let (bytes, most) = if self.recurrent {
+            (RECURRENT_CHUNK_BYTES, RECURRENT_CHUNK_STEPS)
+        } else {
+            (CHUNK_BYTES, CHUNK_STEPS)
+        };
+        let steps = (bytes / per_step.max(1)).clamp(1, most);
         // Whole encoder batches, so that only the file's last batch is short.
-        if steps >= super::BATCH {
+        let steps = if steps >= super::BATCH {
             steps / super::BATCH * super::BATCH
         } else {
             steps
-        }
+        };
+        self.cap.map_or(steps, |c| steps.min(c))
     }
 
     /// The next chunk of steps, `None` after the last; refills `reuse` (a
