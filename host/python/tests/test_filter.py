@@ -40,8 +40,15 @@ def filt():
     return oodtool.Filter.open(BUNDLE, DETECTOR)
 
 
-def close(a, b):
-    np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), rtol=1e-6, atol=0)
+def close(a, b, rtol=1e-6):
+    np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), rtol=rtol, atol=0)
+
+
+# The CLI replays the log a state at a time (17 queries to FAISS), the batch
+# call scores every state's candidates at once; FAISS computes the distances
+# of 20 or more queries through BLAS as |x|^2 + |y|^2 - 2 x.y, which differs
+# from the direct sum by up to about 2e-4 relative on some CPUs.
+SCORE_RTOL = 1e-3
 
 
 def test_decisions_equal_the_rust_filter(work, filt):
@@ -52,13 +59,13 @@ def test_decisions_equal_the_rust_filter(work, filt):
     assert len(ds) == len(steps) == len(log["z"])
     for i, (d, s) in enumerate(zip(ds, steps)):
         np.testing.assert_array_equal(d.candidates, audit["candidates"][i])
-        close(d.candidate_scores, audit["candidate_scores"][i])
+        close(d.candidate_scores, audit["candidate_scores"][i], SCORE_RTOL)
         assert d.reference_rejected == bool(s["reference_rejected"]), i
         assert (d.chosen is None) == (s["chosen"] == "reference"), i
         if d.chosen is not None:
             assert d.chosen == int(s["chosen"]), i
         close(d.control, s["u"])
-        close([d.reference_score], [s["reference_score"]])
+        close([d.reference_score], [s["reference_score"]], SCORE_RTOL)
         assert d.all_ood == bool(s["all_ood"])
 
 
@@ -69,7 +76,9 @@ def test_single_state_verbs_agree_with_the_batch(work, filt):
     b = filt.filter_batch(log["z"][:1], log["u"][:1], oodtool.Uniform(16, seed=3), 0.1)[0]
     np.testing.assert_array_equal(d.candidate_scores, b.candidate_scores)
     s = filt.score_controls(z, d.candidates, 0.1)
-    np.testing.assert_array_equal(s["scores"], d.candidate_scores)
+    # The filter's dynamics batch also holds the reference control (17 rows
+    # against 16), which ONNX Runtime may round differently by one ulp.
+    close(s["scores"], d.candidate_scores)
     assert list(s["ood"]) == [bool(x > s["tau"]) for x in s["scores"]]
     inside, best, best_score = filt.in_avoid_set(z + 40.0, oodtool.Uniform(16, seed=3), 0.1)
     assert inside and 0 <= best < 16 and best_score > filt.threshold(0.1)
