@@ -245,6 +245,14 @@ impl NpyRows {
         Ok(())
     }
 
+    /// The next `count` rows' bytes in `scratch`; true when they are
+    /// big-endian.
+    fn read_raw(&mut self, count: usize, scratch: &mut Vec<u8>) -> Result<bool> {
+        scratch.clear();
+        self.read_rows(count, scratch)?;
+        Ok(header::big_endian(&self.header.descr))
+    }
+
     /// The next `count` rows as f32 (from float32 or float64), into `out`.
     pub fn read_f32(
         &mut self,
@@ -252,9 +260,7 @@ impl NpyRows {
         scratch: &mut Vec<u8>,
         out: &mut Vec<f32>,
     ) -> Result<()> {
-        scratch.clear();
-        self.read_rows(count, scratch)?;
-        let be = header::big_endian(&self.header.descr);
+        let be = self.read_raw(count, scratch)?;
         out.clear();
         match header::type_code(&self.header.descr) {
             "f4" => decode(
@@ -284,9 +290,7 @@ impl NpyRows {
         scratch: &mut Vec<u8>,
         out: &mut Vec<i64>,
     ) -> Result<()> {
-        scratch.clear();
-        self.read_rows(count, scratch)?;
-        let be = header::big_endian(&self.header.descr);
+        let be = self.read_raw(count, scratch)?;
         out.clear();
         match header::type_code(&self.header.descr) {
             "i8" => decode(

@@ -162,29 +162,25 @@ impl Stream {
             .iter()
             .map(|p| p.len() / steps.len.max(1))
             .collect();
-        if let Some(l) = self.last.take() {
-            if l.episode == steps.episode[0] {
-                b.z.extend(&l.z);
-                b.u.extend(&l.u);
-                b.z_next.extend(&z[..dz]);
-                b.episode.push(l.episode);
-                b.t.push(l.t);
-                b.rows.push(l.row);
-                for (out, p) in b.pass.iter_mut().zip(&l.pass) {
-                    out.extend(p);
-                }
+        // The last step of the chunk before, when this chunk goes on with its
+        // episode: its transition ends at this chunk's first step.
+        let carried = self.last.as_ref().filter(|l| l.episode == steps.episode[0]);
+        if let Some(l) = carried {
+            b.z.extend(&l.z);
+            b.u.extend(&l.u);
+            b.z_next.extend(&z[..dz]);
+            b.episode.push(l.episode);
+            b.t.push(l.t);
+            b.rows.push(l.row);
+            for (out, p) in b.pass.iter_mut().zip(&l.pass) {
+                out.extend(p);
             }
-            self.last = Some(l);
         }
         // The position of each step in its episode.
         let mut t = Vec::with_capacity(steps.len);
         for i in 0..steps.len {
             let prev = match i {
-                0 => self
-                    .last
-                    .as_ref()
-                    .filter(|l| l.episode == steps.episode[0])
-                    .map(|l| l.t),
+                0 => carried.map(|l| l.t),
                 _ if steps.episode[i] == steps.episode[i - 1] => Some(t[i - 1]),
                 _ => None,
             };
