@@ -10,6 +10,10 @@
 //! Scoring: the 64-candidate step of a safety filter and a batch of 1024,
 //! median of REPEATS calls. Training: 3 epochs of 4096 samples at batch 256
 //! (no held-out part, so no early stop); JAX's figure leaves out its compile.
+//! The training figure is `fit` up to its last epoch's progress report (the
+//! standardization and the training loop, what the JAX reference does); the
+//! whole fit, with the pass that scores 2048 training rows for the novelty
+//! amount, is printed beside it.
 //! Rounds alternate oodtool and JAX so both see the same load; the figure
 //! is the time ratio oodtool / JAX (below 1: oodtool is faster) as the
 //! ratio of medians over ROUNDS with a 95% bootstrap interval, against the
@@ -18,14 +22,16 @@
 
 use std::time::Instant;
 
-use oodtool_sdk::{NoProgress, PluginLibrary as Library, SurrogateInstance as Detector};
+use oodtool_sdk::{
+    NoProgress, PluginLibrary as Library, ProgressSink, SurrogateInstance as Detector,
+};
 use oodtool_tests::stats::{median, ratio_interval};
 use oodtool_tests::{profile_dir, registry_in, Set};
 
 const DZ: usize = 64;
 const DU: usize = 2;
 const REPEATS: usize = 21;
-const ROUNDS: usize = 7;
+const ROUNDS: usize = 15;
 const TRAIN_N: usize = 4096;
 const EPOCHS: usize = 3;
 const BATCH: usize = 256;
@@ -36,8 +42,28 @@ fn jax(args: &[String]) -> Option<f64> {
 
 struct Case {
     label: String,
-    ours: Box<dyn FnMut() -> f64>,
+    /// The time compared, and for training the whole fit's.
+    ours: Box<dyn FnMut() -> (f64, Option<f64>)>,
     jax: Vec<String>,
+}
+
+/// Notes when a fit reports its last epoch (done = total), which both
+/// trained plugins do before they score the training rows for the novelty
+/// amount.
+struct TrainingEnd {
+    start: Instant,
+    at: Option<f64>,
+}
+
+impl ProgressSink for TrainingEnd {
+    fn report(&mut self, done: u64, total: u64, _message: &str) {
+        if done == total && self.at.is_none() {
+            self.at = Some(self.start.elapsed().as_secs_f64());
+        }
+    }
+    fn is_cancelled(&self) -> bool {
+        false
+    }
 }
 
 fn strings(v: &[usize]) -> Vec<String> {
@@ -69,7 +95,7 @@ fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case
                     t.elapsed().as_secs_f64()
                 })
                 .collect();
-            median(&times)
+            (median(&times), None)
         }),
         jax,
     }
@@ -81,9 +107,16 @@ fn training(label: &str, lib: &'static Library, config: String, jax: Vec<String>
         label: format!("{label} train, {EPOCHS} epochs of {TRAIN_N}"),
         ours: Box::new(move || {
             let mut d = lib.create(&config).unwrap();
-            let t = Instant::now();
-            d.fit(&data.view(), 0, &mut NoProgress).unwrap();
-            t.elapsed().as_secs_f64()
+            let mut end = TrainingEnd {
+                start: Instant::now(),
+                at: None,
+            };
+            d.fit(&data.view(), 0, &mut end).unwrap();
+            let whole = end.start.elapsed().as_secs_f64();
+            (
+                end.at.expect("the fit reported its last epoch"),
+                Some(whole),
+            )
         }),
         jax,
     }
@@ -150,9 +183,11 @@ fn main() {
         "oodtool vs JAX, {ROUNDS} alternating rounds (Dz = {DZ}, Du = {DU}); time ratio oodtool / JAX, ratio of medians with a 95% bootstrap interval, limit on its upper end:"
     );
     for mut c in cases {
-        let (mut ours, mut theirs) = (Vec::new(), Vec::new());
+        let (mut ours, mut theirs, mut whole) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..ROUNDS {
-            ours.push((c.ours)());
+            let (t, w) = (c.ours)();
+            ours.push(t);
+            whole.extend(w);
             if let Some(j) = jax(&c.jax) {
                 theirs.push(j);
             }
@@ -180,5 +215,14 @@ fn main() {
             median(&ours) / median(&theirs),
             if hi <= limit { "met" } else { "not met" }
         );
+        if !whole.is_empty() {
+            let (lo, hi) = ratio_interval(&whole, &theirs);
+            println!(
+                "  {:<36} oodtool {:>10.3} ms   (the whole fit, novelty pass included: {:.2} [{lo:.2}, {hi:.2}] of JAX's training)",
+                "",
+                median(&whole) * 1e3,
+                median(&whole) / median(&theirs),
+            );
+        }
     }
 }

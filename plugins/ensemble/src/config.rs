@@ -26,7 +26,8 @@ pub struct EnsembleConfig {
     /// Score log(max(JRD, eps)) instead of JRD.
     pub log_score: bool,
     pub eps: f64,
-    /// Scoring threads (rows of a batch split between them); 0 = one per core.
+    /// Threads for training (the blocks of a batch split between them) and
+    /// scoring (the rows of a batch); 0 = one per core.
     pub threads: usize,
     /// How the classes of categorical latent parts enter the networks.
     pub categorical: oodtool_mlp::Categorical,
@@ -150,7 +151,7 @@ impl EnsembleConfig {
                 "threads",
                 "integer",
                 "0",
-                "scoring threads, the batch split by rows (0: one per core)",
+                "threads for training and scoring, the batch split by rows (0: one per core; the trained weights do not depend on it)",
             ),
             ConfigKey::new(
                 "categorical",

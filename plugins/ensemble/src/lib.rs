@@ -12,9 +12,10 @@
 //! divergence is computed in f64 from member outputs clamped to finite
 //! ranges (|mean| <= 1e12, log-variance <= 50), so no finite query gives NaN.
 //!
-//! Training uses candle (autodiff, AdamW) on the CPU. Scoring runs all
-//! members as one ONNX graph on ONNX Runtime, then the divergence with the
-//! batch split by rows over `threads` threads.
+//! Training is `oodtool_mlp`'s backpropagation and AdamW, one member after
+//! another. Scoring splits the batch by rows over `threads` threads; each
+//! runs all members as one ONNX graph (its own ONNX Runtime session, one
+//! thread) and then the divergence on its rows.
 
 pub mod config;
 mod graph;
@@ -54,14 +55,44 @@ pub(crate) struct Fitted {
     /// Added to the score of a query that differs from a column constant in training.
     pub novelty: f32,
     pub members: Vec<Mlp>,
-    /// Standardized query features, the members' outputs [M, n, 2 dz], and
-    /// one scratch per scoring thread.
+    /// Standardized query features, and one worker per scoring thread.
     pub x: Vec<f32>,
-    pub outs: Vec<f32>,
-    pub scratch: Vec<Scratch>,
-    /// The members' graph, started on first use so that fitting never
-    /// needs ONNX Runtime.
-    pub runner: Option<graph::MembersRunner>,
+    pub workers: Vec<Worker>,
+}
+
+/// What one scoring thread owns: its own session over the members' graph
+/// (one ONNX Runtime thread; started on first use, so that fitting never
+/// needs ONNX Runtime), the members' outputs for its rows [M, rows, 2 dz],
+/// and the divergence's buffers.
+#[derive(Default)]
+pub(crate) struct Worker {
+    runner: Option<graph::MembersRunner>,
+    outs: Vec<f32>,
+    scratch: Scratch,
+}
+
+impl Worker {
+    /// Scores the rows `x` [rows, din] into `out`.
+    fn score(
+        &mut self,
+        x: &[f32],
+        m: usize,
+        dz: usize,
+        cfg: &EnsembleConfig,
+        out: &mut [f32],
+    ) -> Result<(), PluginError> {
+        let rows = out.len();
+        let runner = self.runner.as_mut().expect("started before the threads");
+        runner.run(x, rows, &mut self.outs)?;
+        let o = Outputs {
+            values: &self.outs,
+            n: rows,
+            m,
+            dz,
+        };
+        score_rows(o, cfg, 0, &mut self.scratch, out);
+        Ok(())
+    }
 }
 
 impl Fitted {
@@ -81,9 +112,7 @@ impl Fitted {
             novelty,
             members,
             x: Vec::new(),
-            outs: Vec::new(),
-            scratch: Vec::new(),
-            runner: None,
+            workers: Vec::new(),
         }
     }
 }
@@ -314,36 +343,28 @@ impl Surrogate for Ensemble {
             features(queries, i, &mut f.x);
         }
         f.x_cols.standardize(&mut f.x);
-        if f.runner.is_none() {
-            f.runner = Some(graph::MembersRunner::new(&f.members, 1)?);
+        let threads = oodtool_mlp::threads(cfg.threads)
+            .min(n.div_ceil(ROWS_PER_THREAD))
+            .max(1);
+        if f.workers.len() < threads {
+            f.workers.resize_with(threads, Worker::default);
         }
-        let runner = f.runner.as_mut().expect("started above");
-        runner.run(&f.x, n, &mut f.outs)?;
-        let threads = match cfg.threads {
-            0 => std::thread::available_parallelism().map_or(1, |t| t.get()),
-            t => t,
+        for w in &mut f.workers[..threads] {
+            if w.runner.is_none() {
+                w.runner = Some(graph::MembersRunner::new(&f.members, 1)?);
+            }
         }
-        .min(n.div_ceil(ROWS_PER_THREAD))
-        .max(1);
-        f.scratch.resize_with(threads, Scratch::default);
-        let rows = n.div_ceil(threads);
-        let outs = Outputs {
-            values: &f.outs,
-            n,
-            m,
-            dz,
-        };
-        let mut blocks = out.chunks_mut(rows).zip(f.scratch.iter_mut()).enumerate();
-        let first = blocks.next();
-        std::thread::scope(|scope| {
-            for (b, (o, s)) in blocks {
-                let cfg = &cfg;
-                scope.spawn(move || score_rows(outs, cfg, b * rows, s, o));
-            }
-            if let Some((_, (o, s))) = first {
-                score_rows(outs, &cfg, 0, s, o);
-            }
-        });
+        // Each thread runs the members and the divergence on its own rows:
+        // one session with several intra-op threads would hand each of the
+        // graph's small operations across threads, a wake-up each.
+        let rows = n.div_ceil(threads).max(1);
+        let din = f.din;
+        let jobs = f.workers[..threads]
+            .iter_mut()
+            .zip(out.chunks_mut(rows))
+            .zip(f.x.chunks(rows * din));
+        let cfg = &cfg;
+        oodtool_mlp::parallel::run_jobs(jobs, |((w, o), x)| w.score(x, m, dz, cfg, o))?;
         for (i, slot) in out.iter_mut().enumerate() {
             let z = queries.z_row(i);
             if f.x_cols.novel(z) || f.x_cols.novel_tail(z.len(), queries.u_row(i)) {

@@ -1,13 +1,11 @@
-//! Training one member by Gaussian negative log-likelihood with candle's
-//! autodiff and AdamW, with early stopping on the held-out part.
+//! Training one member by Gaussian negative log-likelihood with AdamW, with
+//! early stopping on the held-out part.
 
-use candle_core::{Device, Tensor};
-use candle_nn::Optimizer;
 use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom};
 
 use crate::EnsembleConfig;
-use oodtool_mlp::{floored, EarlyStopping, Mlp, Params};
+use oodtool_mlp::{floored, EarlyStopping, Mlp, Trainer};
 
 /// Standardized training data: inputs (z, u) and targets z_pred, row-major.
 pub struct Data {
@@ -15,10 +13,6 @@ pub struct Data {
     pub y: Vec<f32>,
     pub din: usize,
     pub dz: usize,
-}
-
-fn err(e: candle_core::Error) -> PluginError {
-    PluginError::fit(format!("candle: {e}"))
 }
 
 fn rows(v: &[f32], w: usize, idx: &[usize]) -> Vec<f32> {
@@ -47,11 +41,34 @@ pub fn nll(mlp: &Mlp, data: &Data, idx: &[usize], floor: f32) -> f64 {
     total / (idx.len() * dz) as f64
 }
 
-/// floor + softplus(raw - floor), stable for large |raw - floor|.
-fn soft_floor(raw: &Tensor, floor: f64) -> candle_core::Result<Tensor> {
-    let x = raw.affine(1.0, -floor)?;
-    let softplus = (x.relu()? + x.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?;
-    softplus.affine(1.0, floor)
+/// The gradient of the batch's mean NLL, 0.5 (lv + e^2 e^-lv) with
+/// lv = floor + softplus(raw - floor), with respect to the outputs (mean,
+/// raw) of the rows from `first` on. One exponential per value gives both
+/// the logistic of raw - floor (softplus') and e^-lv = e^-floor (1 - it).
+fn nll_grad(y: &[f32], dz: usize, floor: f32) -> impl Fn(&[f32], usize, &mut [f32]) + Sync + '_ {
+    let scale = 1.0 / y.len() as f32;
+    let e_floor = (-floor).exp();
+    move |out: &[f32], first: usize, d: &mut [f32]| {
+        let rows = out.chunks_exact(2 * dz).zip(d.chunks_exact_mut(2 * dz));
+        for (r, (o, d)) in rows.enumerate() {
+            let y = &y[(first + r) * dz..(first + r + 1) * dz];
+            let (mean, raw) = o.split_at(dz);
+            let (d_mean, d_raw) = d.split_at_mut(dz);
+            for k in 0..dz {
+                let x = raw[k] - floor;
+                let q = oodtool_mlp::vexp::exp(-x.abs());
+                let (s, rest) = if x >= 0.0 {
+                    (1.0 / (1.0 + q), q / (1.0 + q))
+                } else {
+                    (q / (1.0 + q), 1.0 / (1.0 + q))
+                };
+                let inv_var = e_floor * rest;
+                let e = y[k] - mean[k];
+                d_mean[k] = -e * inv_var * scale;
+                d_raw[k] = 0.5 * (1.0 - e * e * inv_var) * s * scale;
+            }
+        }
+    }
 }
 
 /// Trains `mlp` on the rows `train` (with repeats, for a bootstrap sample),
@@ -66,49 +83,31 @@ pub fn train(
     rng: &mut StdRng,
     epoch_done: &mut dyn FnMut(usize) -> Result<(), PluginError>,
 ) -> Result<Mlp, PluginError> {
-    let dev = Device::Cpu;
-    let params = Params::new(&mlp, &dev).map_err(err)?;
-    let mut opt = params.optimizer(cfg.learning_rate).map_err(err)?;
+    let threads = oodtool_mlp::threads(cfg.threads);
+    let mut trainer = Trainer::new(mlp, cfg.learning_rate, threads);
     let dz = data.dz;
-    let floor = f64::from(cfg.min_log_var);
     let mut order = train.to_vec();
-    let mut best = mlp;
+    let mut best = None;
     let mut stopping = EarlyStopping::new(cfg.patience);
     for epoch in 0..cfg.epochs {
         order.shuffle(rng);
         for chunk in order.chunks(cfg.batch) {
-            let x = Tensor::from_vec(
-                rows(&data.x, data.din, chunk),
-                (chunk.len(), data.din),
-                &dev,
-            )
-            .map_err(err)?;
-            let y =
-                Tensor::from_vec(rows(&data.y, dz, chunk), (chunk.len(), dz), &dev).map_err(err)?;
-            let loss = (|| {
-                let out = params.forward(&x)?;
-                let mean = out.narrow(1, 0, dz)?;
-                let log_var = soft_floor(&out.narrow(1, dz, dz)?, floor)?;
-                let sq = (y.clone() - mean)?.sqr()?;
-                let nll = (log_var.clone() + (sq * log_var.neg()?.exp()?)?)?;
-                nll.affine(0.5, 0.0)?.mean_all()
-            })()
-            .map_err(err)?;
-            opt.backward_step(&loss).map_err(err)?;
+            let x = rows(&data.x, data.din, chunk);
+            let y = rows(&data.y, dz, chunk);
+            trainer.step(&x, chunk.len(), &nll_grad(&y, dz, cfg.min_log_var));
         }
-        let current = params.to_mlp().map_err(err)?;
         // Without a held-out part the last epoch's weights are kept.
         let keep = held_out.is_empty()
             || stopping
-                .observe(nll(&current, data, held_out, cfg.min_log_var), epoch)
+                .observe(nll(trainer.mlp(), data, held_out, cfg.min_log_var), epoch)
                 .map_err(PluginError::fit)?;
         if keep {
-            best = current;
+            best = Some(trainer.mlp().clone());
         }
         epoch_done(epoch)?;
         if stopping.should_stop() {
             break;
         }
     }
-    Ok(best)
+    Ok(best.unwrap_or_else(|| trainer.mlp().clone()))
 }

@@ -25,7 +25,9 @@ pub struct FmConfig {
     pub probes: usize,
     pub holdout: f64,
     pub patience: usize,
-    /// ONNX Runtime threads for the proxy score; 0 = one per physical core.
+    /// Threads for training (the blocks of a batch split between them) and
+    /// for the proxy score (the rows of a batch split between ONNX Runtime
+    /// sessions of one thread each); 0 = one per core.
     pub threads: usize,
     /// How the classes of categorical latent parts enter the networks.
     pub categorical: oodtool_mlp::Categorical,
@@ -121,7 +123,7 @@ impl FmConfig {
                 "threads",
                 "integer",
                 "0",
-                "ONNX Runtime threads for the proxy score (0: one per physical core)",
+                "threads for training and the proxy score (0: one per core; the trained weights do not depend on it)",
             ),
             ConfigKey::new(
                 "categorical",

@@ -70,13 +70,22 @@ pub fn proxy_model(field: &Mlp, dz: usize, dc: usize, steps: usize) -> Vec<u8> {
     g.finish()
 }
 
-/// A session over the proxy graph; started on first use so that a plugin
-/// that only fits never needs ONNX Runtime.
+/// Sessions over the proxy graph, one ONNX Runtime thread each; started on
+/// first use so that a plugin that only fits never needs ONNX Runtime.
+///
+/// A batch is split by rows between the sessions, each run on its own
+/// thread. One session with several intra-op threads instead hands each of
+/// the graph's ~100 small operations across threads, and without spinning
+/// (which a planner idling between steps cannot afford) every hand-over is
+/// a wake-up: at 64 rows that took as long as the arithmetic.
 pub struct ProxyRunner {
-    session: Session,
+    sessions: Vec<Session>,
     dz: usize,
     dc: usize,
 }
+
+/// Fewer rows than this a session are not worth a thread.
+const MIN_ROWS: usize = 16;
 
 fn runtime_error(e: impl std::fmt::Display) -> PluginError {
     PluginError::score(format!("ONNX Runtime: {e}"))
@@ -91,25 +100,46 @@ impl ProxyRunner {
         threads: usize,
     ) -> Result<Self, PluginError> {
         let model = proxy_model(field, dz, dc, steps);
-        let session = oodtool_onnx::session_from_bytes(&model, threads).map_err(runtime_error)?;
-        Ok(ProxyRunner { session, dz, dc })
+        let sessions = (0..threads.max(1))
+            .map(|_| oodtool_onnx::session_from_bytes(&model, 1).map_err(runtime_error))
+            .collect::<Result<_, _>>()?;
+        Ok(ProxyRunner { sessions, dz, dc })
     }
 
     /// `y` [n, dz] and `c` [n, dc], standardized.
     pub fn run(&mut self, y: &[f32], c: &[f32], out: &mut [f32]) -> Result<(), PluginError> {
         let n = out.len();
-        let y = TensorRef::from_array_view(([n, self.dz], y)).map_err(runtime_error)?;
-        let c = TensorRef::from_array_view(([n, self.dc], c)).map_err(runtime_error)?;
-        let outputs = self
-            .session
-            .run(ort::inputs![Y => y, C => c])
-            .map_err(runtime_error)?;
-        let (_, scores) = outputs[SCORE]
-            .try_extract_tensor::<f32>()
-            .map_err(runtime_error)?;
-        out.copy_from_slice(scores);
-        Ok(())
+        let parts = self.sessions.len().min(n.div_ceil(MIN_ROWS)).max(1);
+        let rows = n.div_ceil(parts).max(1);
+        let (dz, dc) = (self.dz, self.dc);
+        let jobs = self
+            .sessions
+            .iter_mut()
+            .zip(out.chunks_mut(rows))
+            .zip(y.chunks(rows * dz).zip(c.chunks(rows * dc)));
+        oodtool_mlp::parallel::run_jobs(jobs, |((s, o), (y, c))| run_one(s, y, c, dz, dc, o))
     }
+}
+
+fn run_one(
+    session: &mut Session,
+    y: &[f32],
+    c: &[f32],
+    dz: usize,
+    dc: usize,
+    out: &mut [f32],
+) -> Result<(), PluginError> {
+    let n = out.len();
+    let y = TensorRef::from_array_view(([n, dz], y)).map_err(runtime_error)?;
+    let c = TensorRef::from_array_view(([n, dc], c)).map_err(runtime_error)?;
+    let outputs = session
+        .run(ort::inputs![Y => y, C => c])
+        .map_err(runtime_error)?;
+    let (_, scores) = outputs[SCORE]
+        .try_extract_tensor::<f32>()
+        .map_err(runtime_error)?;
+    out.copy_from_slice(scores);
+    Ok(())
 }
 
 #[cfg(test)]
@@ -148,7 +178,7 @@ mod tests {
     }
 
     #[test]
-    fn graph_matches_the_plain_euler_steps() {
+    fn graph_and_cpu_path_match_the_plain_euler_steps() {
         let mut rng = StdRng::seed_from_u64(3);
         for (dz, du, width, depth, steps) in [(2, 1, 16, 1, 1), (8, 2, 32, 3, 10), (5, 3, 24, 2, 4)]
         {
@@ -166,11 +196,14 @@ mod tests {
                 .run(&y, &c, &mut got)
                 .unwrap();
             let want = reference(&field, &y, &c, dz, dc, steps);
-            for (g, w) in got.iter().zip(&want) {
+            // The CPU path of fit, its rows split between 3 threads.
+            let cpu = crate::proxy_cpu::scores(&field, &y, &c, dz, steps, 3);
+            for ((g, w), p) in got.iter().zip(&want).zip(&cpu) {
                 assert!(
                     (g - w).abs() <= 1e-4 * w.abs().max(1.0),
                     "{g} vs {w} (dz {dz}, L {steps})"
                 );
+                assert!((p - w).abs() <= 1e-4 * w.abs().max(1.0), "cpu {p} vs {w}");
             }
         }
     }

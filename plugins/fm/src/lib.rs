@@ -15,12 +15,14 @@
 //! `novelty` higher than the network alone gives it: the spread of the
 //! network's scores over the training rows, kept in the state. So a row
 //! that activates a never-seen class scores exactly that much above the
-//! same row without it. Training uses candle; the proxy score runs as one
-//! ONNX graph on ONNX Runtime, the log-density mode as a plain forward pass
-//! with forward-mode tangents.
+//! same row without it. Training is `oodtool_mlp`'s backpropagation and
+//! AdamW; the proxy score runs as one ONNX graph on ONNX Runtime (the batch
+//! split by rows between single-threaded sessions), the log-density mode as
+//! a plain forward pass with forward-mode tangents.
 
 pub mod config;
 mod graph;
+mod proxy_cpu;
 mod train;
 
 use oodtool_mlp::bytes::{Reader, Writer};
@@ -100,31 +102,6 @@ impl Fitted {
         self.y.novel(q.z_pred_row(i)) || self.c.novel(z) || self.c.novel_tail(z.len(), q.u_row(i))
     }
 
-    /// The proxy score of standardized rows on the CPU, with the plain
-    /// forward pass: what the graph computes, for the training rows at fit.
-    fn proxy_cpu(&mut self, y: &[f32], cond: &[f32], steps: usize) -> Vec<f32> {
-        let (dz, dc) = (self.dz, self.dz + self.du);
-        let n = y.len() / dz;
-        let h = 1.0 / steps as f32;
-        let mut y = y.to_vec();
-        let [a, b, ..] = &mut self.bufs;
-        for l in 0..steps {
-            self.input.clear();
-            for i in 0..n {
-                self.input.extend_from_slice(&y[i * dz..(i + 1) * dz]);
-                self.input.push(l as f32 * h);
-                self.input.extend_from_slice(&cond[i * dc..(i + 1) * dc]);
-            }
-            let v = self.field.forward(&self.input, n, a, b);
-            for (yk, vk) in y.iter_mut().zip(v) {
-                *yk += h * vk;
-            }
-        }
-        y.chunks(dz)
-            .map(|r| 0.5 * r.iter().map(|v| v * v).sum::<f32>())
-            .collect()
-    }
-
     /// Standardized conditioning (z, u) of query i.
     fn condition(&self, q: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
         out.clear();
@@ -152,7 +129,7 @@ impl Fitted {
                 dz,
                 dc,
                 cfg.steps,
-                cfg.threads,
+                oodtool_mlp::threads(cfg.threads),
             )?);
         }
         self.y_buf.clear();
@@ -292,7 +269,8 @@ impl Surrogate for FlowMatching {
             dz,
             dc: dz + du,
         };
-        let field = train::train(init, &data, &self.config, &mut rng, &mut done)?;
+        let threads = oodtool_mlp::threads(self.config.threads);
+        let field = train::train(init, &data, &self.config, threads, &mut rng, &mut done)?;
         let mut fitted = Fitted::new(dz, du, c_cols, y_cols, 0.0, field);
         // The novelty amount from up to NOVELTY_ROWS training rows, seeded.
         let rows: Vec<usize> = if n <= NOVELTY_ROWS {
@@ -306,7 +284,7 @@ impl Surrogate for FlowMatching {
                 .collect()
         };
         let (ys, cs) = (pick(&data.y, dz), pick(&data.c, dz + du));
-        let scores = fitted.proxy_cpu(&ys, &cs, self.config.steps);
+        let scores = proxy_cpu::scores(&fitted.field, &ys, &cs, dz, self.config.steps, threads);
         fitted.novelty = novelty_amount(&scores);
         self.fitted = Some(fitted);
         Ok(())

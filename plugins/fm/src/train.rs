@@ -1,8 +1,6 @@
-//! Training the vector field by the flow-matching regression, with candle.
+//! Training the vector field by the flow-matching regression.
 
-use candle_core::{Device, Tensor};
-use candle_nn::Optimizer;
-use oodtool_mlp::{EarlyStopping, Mlp, Params};
+use oodtool_mlp::{EarlyStopping, Mlp, Trainer};
 use oodtool_sdk::PluginError;
 use rand::{rngs::StdRng, seq::SliceRandom, Rng};
 use rand_distr::StandardNormal;
@@ -15,10 +13,6 @@ pub struct Data {
     pub y: Vec<f32>,
     pub dz: usize,
     pub dc: usize,
-}
-
-fn err(e: candle_core::Error) -> PluginError {
-    PluginError::fit(format!("candle: {e}"))
 }
 
 /// Inputs (y_s, s, c) and targets eps - z_pred for the rows `idx`, with
@@ -39,73 +33,69 @@ fn batch(data: &Data, idx: &[usize], rng: &mut StdRng) -> (Vec<f32>, Vec<f32>) {
     (x, target)
 }
 
-fn loss(
-    params: &Params,
-    x: Vec<f32>,
-    t: Vec<f32>,
-    n: usize,
-    din: usize,
-    dz: usize,
-    dev: &Device,
-) -> candle_core::Result<Tensor> {
-    let x = Tensor::from_vec(x, (n, din), dev)?;
-    let t = Tensor::from_vec(t, (n, dz), dev)?;
-    (params.forward(&x)? - t)?.sqr()?.mean_all()
+/// The mean squared error of the field on the inputs `x` against `t`.
+fn loss(field: &Mlp, x: &[f32], t: &[f32], n: usize) -> f64 {
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let out = field.forward(x, n, &mut a, &mut b);
+    let sum: f64 = out
+        .iter()
+        .zip(t)
+        .map(|(o, t)| f64::from(o - t).powi(2))
+        .sum();
+    sum / t.len().max(1) as f64
+}
+
+/// The gradient of the batch's mean squared error, for the rows from
+/// `first` on.
+fn mse_grad(t: &[f32], dz: usize) -> impl Fn(&[f32], usize, &mut [f32]) + Sync + '_ {
+    let scale = 2.0 / t.len() as f32;
+    move |out: &[f32], first: usize, d: &mut [f32]| {
+        let t = &t[first * dz..first * dz + out.len()];
+        for ((d, o), t) in d.iter_mut().zip(out).zip(t) {
+            *d = scale * (o - t);
+        }
+    }
 }
 
 pub fn train(
     init: Mlp,
     data: &Data,
     cfg: &FmConfig,
+    threads: usize,
     rng: &mut StdRng,
     epoch_done: &mut dyn FnMut(usize) -> Result<(), PluginError>,
 ) -> Result<Mlp, PluginError> {
-    let dev = Device::Cpu;
     let n = data.y.len() / data.dz;
-    let din = data.dz + 1 + data.dc;
     let mut idx: Vec<usize> = (0..n).collect();
     idx.shuffle(rng);
     let n_held = (cfg.holdout * n as f64).round() as usize;
     let (held, rest) = idx.split_at(n_held);
     // A fixed draw of (s, eps) for the held-out loss, so epochs compare.
     let held_batch = batch(data, held, rng);
-    let params = Params::new(&init, &dev).map_err(err)?;
-    let mut opt = params.optimizer(cfg.learning_rate).map_err(err)?;
+    let mut trainer = Trainer::new(init, cfg.learning_rate, threads);
     let mut order = rest.to_vec();
-    let mut best = init;
+    let mut best = None;
     let mut stopping = EarlyStopping::new(cfg.patience);
     for epoch in 0..cfg.epochs {
         order.shuffle(rng);
         for chunk in order.chunks(cfg.batch) {
             let (x, t) = batch(data, chunk, rng);
-            let l = loss(&params, x, t, chunk.len(), din, data.dz, &dev).map_err(err)?;
-            opt.backward_step(&l).map_err(err)?;
+            trainer.step(&x, chunk.len(), &mse_grad(&t, data.dz));
         }
-        if held.is_empty() {
-            best = params.to_mlp().map_err(err)?;
-        } else {
-            let l = loss(
-                &params,
-                held_batch.0.clone(),
-                held_batch.1.clone(),
-                held.len(),
-                din,
-                data.dz,
-                &dev,
-            )
-            .and_then(|l| l.to_scalar::<f32>())
-            .map_err(err)?;
-            if stopping
-                .observe(f64::from(l), epoch)
-                .map_err(PluginError::fit)?
-            {
-                best = params.to_mlp().map_err(err)?;
-            }
+        let keep = held.is_empty()
+            || stopping
+                .observe(
+                    loss(trainer.mlp(), &held_batch.0, &held_batch.1, held.len()),
+                    epoch,
+                )
+                .map_err(PluginError::fit)?;
+        if keep {
+            best = Some(trainer.mlp().clone());
         }
         epoch_done(epoch)?;
         if stopping.should_stop() {
             break;
         }
     }
-    Ok(best)
+    Ok(best.unwrap_or_else(|| trainer.mlp().clone()))
 }

@@ -1,15 +1,27 @@
 //! The small MLPs of oodtool's trained surrogates (ensemble, flow
-//! matching): weights initialised from a seeded RNG, trained as candle
-//! variables, and scored with a plain forward pass.
+//! matching): weights initialised from a seeded RNG, trained by
+//! backpropagation written out over sgemm with AdamW (`trainer`), and scored
+//! with a plain forward pass.
 
 pub mod bytes;
 pub mod columns;
+pub mod gemm;
 mod mlp;
-mod params;
+pub mod parallel;
+mod trainer;
+pub mod vexp;
 
 pub use columns::{novelty_amount, Categorical, Columns};
-pub use mlp::{floored, Layer, Mlp};
-pub use params::Params;
+pub use mlp::{floored, forward_layers, Layer, Mlp};
+pub use trainer::{Trainer, BLOCK_ROWS};
+
+/// The threads a `threads` setting of 0 (one per core) or more stands for.
+pub fn threads(setting: usize) -> usize {
+    match setting {
+        0 => std::thread::available_parallelism().map_or(1, |t| t.get()),
+        t => t,
+    }
+}
 
 /// Early stopping on a held-out loss.
 #[derive(Debug, Clone)]

@@ -1,7 +1,10 @@
 //! The network as plain weights, with an allocation-free forward pass for
-//! scoring; training goes through candle (see `params`).
+//! scoring; training is in `trainer`.
 
 use rand::{rngs::StdRng, Rng};
+
+use crate::gemm::{sgemm, View};
+use crate::vexp;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Layer {
@@ -10,6 +13,22 @@ pub struct Layer {
     /// Row-major [n_in, n_out].
     pub w: Vec<f32>,
     pub b: Vec<f32>,
+}
+
+impl Layer {
+    /// `out` = `x` [rows, n_in] . w + b, [rows, n_out].
+    pub fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
+        out.clear();
+        for _ in 0..rows {
+            out.extend_from_slice(&self.b);
+        }
+        sgemm(
+            View::rows(x, rows, self.n_in),
+            View::rows(&self.w, self.n_in, self.n_out),
+            1.0,
+            out,
+        );
+    }
 }
 
 /// SiLU hidden layers, linear output.
@@ -51,67 +70,31 @@ impl Mlp {
         a: &'s mut Vec<f32>,
         b: &'s mut Vec<f32>,
     ) -> &'s [f32] {
-        // The unsafe GEMM below trusts these lengths: a layer chain that does
-        // not fit together, or an input of the wrong length, panics here
-        // (a plugin's panic becomes an error at the ABI) instead.
-        let mut width = x.len();
-        for l in &self.layers {
-            let w = l.n_in.checked_mul(l.n_out);
-            assert!(
-                w == Some(l.w.len()) && l.b.len() == l.n_out,
-                "a layer of {} x {} holds {} weights and {} biases",
-                l.n_in,
-                l.n_out,
-                l.w.len(),
-                l.b.len()
-            );
-            assert_eq!(
-                Some(width),
-                n.checked_mul(l.n_in),
-                "a layer input of {width} values for {n} rows of {}",
-                l.n_in
-            );
-            width = n.saturating_mul(l.n_out);
-        }
-        a.clear();
-        a.extend_from_slice(x);
-        let last = self.layers.len() - 1;
-        let (mut src, mut dst) = (a, b);
-        for (li, l) in self.layers.iter().enumerate() {
-            dst.clear();
-            for _ in 0..n {
-                dst.extend_from_slice(&l.b);
-            }
-            // dst = src [n, n_in] . w [n_in, n_out] + dst, row-major.
-            // SAFETY: the slices hold n*n_in, n_in*n_out and n*n_out values,
-            // as the dimensions and strides passed say.
-            unsafe {
-                matrixmultiply::sgemm(
-                    n,
-                    l.n_in,
-                    l.n_out,
-                    1.0,
-                    src.as_ptr(),
-                    l.n_in as isize,
-                    1,
-                    l.w.as_ptr(),
-                    l.n_out as isize,
-                    1,
-                    1.0,
-                    dst.as_mut_ptr(),
-                    l.n_out as isize,
-                    1,
-                );
-            }
-            if li < last {
-                for o in dst.iter_mut() {
-                    *o /= 1.0 + (-*o).exp();
-                }
-            }
-            std::mem::swap(&mut src, &mut dst);
-        }
-        src
+        forward_layers(&self.layers, x, n, a, b)
     }
+}
+
+/// The forward pass through `layers` (SiLU between them, none after the
+/// last), as [`Mlp::forward`].
+pub fn forward_layers<'s>(
+    layers: &[Layer],
+    x: &[f32],
+    n: usize,
+    a: &'s mut Vec<f32>,
+    b: &'s mut Vec<f32>,
+) -> &'s [f32] {
+    a.clear();
+    a.extend_from_slice(x);
+    let last = layers.len().saturating_sub(1);
+    let (mut src, mut dst) = (a, b);
+    for (li, l) in layers.iter().enumerate() {
+        l.apply(src, n, dst);
+        if li < last {
+            vexp::silu(dst);
+        }
+        std::mem::swap(&mut src, &mut dst);
+    }
+    src
 }
 
 impl Mlp {
