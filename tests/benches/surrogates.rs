@@ -35,6 +35,10 @@ const ROUNDS: usize = 15;
 const TRAIN_N: usize = 4096;
 const EPOCHS: usize = 3;
 const BATCH: usize = 256;
+/// Untimed scoring before each round's timed calls: the JAX process times
+/// its calls after seconds of import and compile, and a CPU that has idled
+/// meanwhile runs the first milliseconds of work slower.
+const WARM: std::time::Duration = std::time::Duration::from_millis(300);
 
 fn jax(args: &[String]) -> Option<f64> {
     oodtool_tests::python_reference("bench_surrogates_reference.py", args)?["seconds"].as_f64()
@@ -88,6 +92,10 @@ fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case
     Case {
         label: format!("{label} score, batch {batch}"),
         ours: Box::new(move || {
+            let warm = Instant::now();
+            while warm.elapsed() < WARM {
+                d.score(&q.view(), &mut out).unwrap();
+            }
             let times: Vec<f64> = (0..REPEATS)
                 .map(|_| {
                     let t = Instant::now();

@@ -34,6 +34,7 @@ fn pair_exponent_plain(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
 
 /// Moves the binary exponent of each product into `exponent`, leaving the
 /// products in [1, 2); false when one is zero, subnormal or not finite.
+#[inline(always)]
 fn renormalize(prod: &mut [f64; LANES], exponent: &mut i64) -> bool {
     const MANTISSA: u64 = (1 << 52) - 1;
     const ONE: u64 = 1023 << 52;
@@ -50,6 +51,7 @@ fn renormalize(prod: &mut [f64; LANES], exponent: &mut i64) -> bool {
 
 /// The same sum with the logarithms of the S_d taken as one logarithm of
 /// their product, kept in range by carrying its binary exponent aside.
+#[inline(always)]
 fn pair_exponent(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
     let d = mi.len();
     let full = d / LANES * LANES;
@@ -78,6 +80,7 @@ fn pair_exponent(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
 /// Buffers reused between calls of [`jrd_with`].
 #[derive(Debug, Default)]
 pub struct Scratch {
+    x: Vec<f64>,
     mean: Vec<f64>,
     var: Vec<f64>,
     diag: Vec<f64>,
@@ -118,16 +121,21 @@ pub fn jrd_floored_with(
     d: usize,
 ) -> f64 {
     let (floor, e_floor) = (f64::from(floor), f64::from(floor).exp());
-    scratch.var.clear();
-    scratch.var.extend(raw.iter().map(|&r| {
-        let x = f64::from(r) - floor;
-        // Past 30 the softplus is x to within e^-30.
-        if x > 30.0 {
-            f64::from(r).exp()
-        } else {
-            e_floor * (1.0 + x.exp())
+    // x = raw - floor, capped where e^raw itself is taken (below), so that
+    // e_floor (1 + e^x) cannot overflow for a very negative floor.
+    scratch.x.clear();
+    scratch
+        .x
+        .extend(raw.iter().map(|&r| (f64::from(r) - floor).min(30.0)));
+    oodtool_mlp::vexp::exp_f64(&scratch.x, &mut scratch.var);
+    for v in scratch.var.iter_mut() {
+        *v = e_floor * (1.0 + *v);
+    }
+    for (v, &r) in scratch.var.iter_mut().zip(raw) {
+        if f64::from(r) - floor > 30.0 {
+            *v = f64::from(r).exp();
         }
-    }));
+    }
     scratch.diag.clear();
     for i in 0..m {
         let sum_log_var = sum_of_logs(&scratch.var[i * d..(i + 1) * d]);
@@ -163,26 +171,29 @@ fn from_variances(scratch: &mut Scratch, mean: &[f32], m: usize, d: usize) -> f6
         diag,
         terms,
         weights,
+        ..
     } = scratch;
     // The pair terms are symmetric, and on the diagonal S_iid = 2 var_id with
     // no mean difference; so the M^2 terms are M diagonal ones and each
     // off-diagonal pair twice.
     terms.clear();
     weights.clear();
-    for i in 0..m {
-        terms.push(-0.5 * diag[i]);
-        weights.push(1.0f64);
-        for j in i + 1..m {
-            let a = pair_exponent(
-                &mean[i * d..(i + 1) * d],
-                &var[i * d..(i + 1) * d],
-                &mean[j * d..(j + 1) * d],
-                &var[j * d..(j + 1) * d],
-            );
-            terms.push(-0.5 * a);
-            weights.push(2.0);
+    oodtool_mlp::vexp::wide(|| {
+        for i in 0..m {
+            terms.push(-0.5 * diag[i]);
+            weights.push(1.0f64);
+            for j in i + 1..m {
+                let a = pair_exponent(
+                    &mean[i * d..(i + 1) * d],
+                    &var[i * d..(i + 1) * d],
+                    &mean[j * d..(j + 1) * d],
+                    &var[j * d..(j + 1) * d],
+                );
+                terms.push(-0.5 * a);
+                weights.push(2.0);
+            }
         }
-    }
+    });
     let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let lse = max
         + terms

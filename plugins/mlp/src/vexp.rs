@@ -54,6 +54,44 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp(-x))
 }
 
+const LOG2_E_64: f64 = std::f64::consts::LOG2_E;
+const LN2_HI_64: f64 = 6.931_457_519_531_25e-1;
+const LN2_LO_64: f64 = 1.428_606_820_309_417_2e-6;
+/// The range where the f64 polynomial below is used; outside it libm is.
+const MAX_64: f64 = 709.0;
+const MIN_64: f64 = -708.0;
+const ROUND_64: f64 = 6_755_399_441_055_744.0;
+
+/// e^x of each of `x` into `out`, in f64: Cephes' `exp` (a Pade form in
+/// r^2 after x = n ln 2 + r), within about 1 ulp, vectorized like the f32
+/// one. Values outside [-708, 709], NaN included, go through libm after.
+pub fn exp_f64(x: &[f64], out: &mut Vec<f64>) {
+    out.clear();
+    out.resize(x.len(), 0.0);
+    wide(|| {
+        for (o, &x) in out.iter_mut().zip(x) {
+            let c = x.clamp(MIN_64, MAX_64);
+            let m = c * LOG2_E_64 + ROUND_64;
+            let n = m - ROUND_64;
+            let r = c - n * LN2_HI_64 - n * LN2_LO_64;
+            let rr = r * r;
+            let p = r * ((1.261_771_930_748_105_9e-4 * rr + 3.029_944_077_074_419_6e-2) * rr + 1.0);
+            let q = ((3.001_985_051_386_644_5e-6 * rr + 2.524_483_403_496_841e-3) * rr
+                + 2.272_655_482_081_550_3e-1)
+                * rr
+                + 2.0;
+            let n_int = (m.to_bits() as i64).wrapping_sub(ROUND_64.to_bits() as i64);
+            let scale = f64::from_bits(((n_int + 1023) as u64) << 52);
+            *o = (1.0 + 2.0 * p / (q - p)) * scale;
+        }
+    });
+    for (o, &x) in out.iter_mut().zip(x) {
+        if !(MIN_64..=MAX_64).contains(&x) {
+            *o = x.exp();
+        }
+    }
+}
+
 /// Runs `f` compiled for AVX2 and FMA where the CPU has them: the loops
 /// over slices here and in training then run 8 lanes wide instead of the
 /// baseline target's 4. Without fast-math the compiler fuses no multiply
@@ -110,6 +148,32 @@ mod tests {
             x += 1.0e-3;
         }
         assert!(worst < 2.5e-7, "largest relative error {worst}");
+    }
+
+    #[test]
+    fn exp_f64_is_within_two_ulp_of_libm_and_libm_takes_the_rest() {
+        let x: Vec<f64> = (-800_000..800_000)
+            .map(|i| i as f64 * 1.0e-3 + 1.0e-4)
+            .collect();
+        let mut got = Vec::new();
+        exp_f64(&x, &mut got);
+        for (g, x) in got.iter().zip(&x) {
+            let want = x.exp();
+            let err = if want == 0.0 || want.is_infinite() {
+                if *g == want {
+                    0.0
+                } else {
+                    1.0
+                }
+            } else {
+                (g - want).abs() / want
+            };
+            assert!(err < 4.5e-16, "e^{x}: {g} against {want}");
+        }
+        let mut odd = Vec::new();
+        exp_f64(&[f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 0.0], &mut odd);
+        assert!(odd[0].is_nan());
+        assert_eq!(&odd[1..], &[f64::INFINITY, 0.0, 1.0]);
     }
 
     #[test]
