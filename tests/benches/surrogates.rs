@@ -114,6 +114,9 @@ fn training(label: &str, lib: &'static Library, config: String, jax: Vec<String>
     Case {
         label: format!("{label} train, {EPOCHS} epochs of {TRAIN_N}"),
         ours: Box::new(move || {
+            // An untimed fit first, as the scoring cases warm up (WARM).
+            let mut warm = lib.create(&config).unwrap();
+            warm.fit(&data.view(), 1, &mut NoProgress).unwrap();
             let mut d = lib.create(&config).unwrap();
             let mut end = TrainingEnd {
                 start: Instant::now(),
