@@ -34,7 +34,6 @@ fn pair_exponent_plain(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
 
 /// Moves the binary exponent of each product into `exponent`, leaving the
 /// products in [1, 2); false when one is zero, subnormal or not finite.
-#[inline(always)]
 fn renormalize(prod: &mut [f64; LANES], exponent: &mut i64) -> bool {
     const MANTISSA: u64 = (1 << 52) - 1;
     const ONE: u64 = 1023 << 52;
@@ -51,7 +50,6 @@ fn renormalize(prod: &mut [f64; LANES], exponent: &mut i64) -> bool {
 
 /// The same sum with the logarithms of the S_d taken as one logarithm of
 /// their product, kept in range by carrying its binary exponent aside.
-#[inline(always)]
 fn pair_exponent(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
     let d = mi.len();
     let full = d / LANES * LANES;
@@ -178,22 +176,20 @@ fn from_variances(scratch: &mut Scratch, mean: &[f32], m: usize, d: usize) -> f6
     // off-diagonal pair twice.
     terms.clear();
     weights.clear();
-    oodtool_mlp::vexp::wide(|| {
-        for i in 0..m {
-            terms.push(-0.5 * diag[i]);
-            weights.push(1.0f64);
-            for j in i + 1..m {
-                let a = pair_exponent(
-                    &mean[i * d..(i + 1) * d],
-                    &var[i * d..(i + 1) * d],
-                    &mean[j * d..(j + 1) * d],
-                    &var[j * d..(j + 1) * d],
-                );
-                terms.push(-0.5 * a);
-                weights.push(2.0);
-            }
+    for i in 0..m {
+        terms.push(-0.5 * diag[i]);
+        weights.push(1.0f64);
+        for j in i + 1..m {
+            let a = pair_exponent(
+                &mean[i * d..(i + 1) * d],
+                &var[i * d..(i + 1) * d],
+                &mean[j * d..(j + 1) * d],
+                &var[j * d..(j + 1) * d],
+            );
+            terms.push(-0.5 * a);
+            weights.push(2.0);
         }
-    });
+    }
     let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let lse = max
         + terms
