@@ -104,8 +104,8 @@ fn bad_config_names_the_key() {
 }
 
 /// Training splits each batch's blocks between the threads and scoring the
-/// batch's rows: one thread is the path before the split (one session for
-/// the whole batch), three split a batch of 333 rows.
+/// batch's rows: one thread scores the whole batch in one session, three
+/// split a batch of 333 rows.
 #[test]
 fn threads_change_neither_the_trained_state_nor_the_scores() {
     let train = set(900, 0.0, 4);

@@ -1,7 +1,7 @@
 //! The flow-matching plugin's threads: training splits each batch's blocks
 //! between them, the proxy score the batch's rows between single-threaded
-//! ONNX Runtime sessions. One thread is the path before the split (one
-//! session for the whole batch).
+//! ONNX Runtime sessions. One thread scores the whole batch in one session
+//! and three split it; the results must agree.
 
 use oodtool_fm::FlowMatching;
 use oodtool_sdk::{testing, NoProgress, Transitions};

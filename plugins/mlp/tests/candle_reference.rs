@@ -1,5 +1,5 @@
 //! The hand-written backward pass and AdamW of `Trainer` against candle's
-//! autodiff and AdamW (the surrogates' former training path): the same
+//! autodiff and AdamW (an independent implementation): the same
 //! initial weights and batches, the two losses the surrogates train, and the
 //! networks compared after training.
 
