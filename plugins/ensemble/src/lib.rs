@@ -90,7 +90,7 @@ impl Worker {
             m,
             dz,
         };
-        score_rows(o, cfg, 0, &mut self.scratch, out);
+        score_rows(o, cfg, &mut self.scratch, out);
         Ok(())
     }
 }
@@ -139,19 +139,12 @@ struct Outputs<'a> {
     dz: usize,
 }
 
-/// Scores rows `first..first + out.len()` of the batch.
-fn score_rows(
-    o: Outputs<'_>,
-    cfg: &EnsembleConfig,
-    first: usize,
-    s: &mut Scratch,
-    out: &mut [f32],
-) {
+/// Scores every row of the batch `o` into `out`.
+fn score_rows(o: Outputs<'_>, cfg: &EnsembleConfig, s: &mut Scratch, out: &mut [f32]) {
     let Outputs { values, n, m, dz } = o;
     // The divergence is invariant to the per-dimension scale of the
     // target, so it is computed in standardized units.
-    for (r, slot) in out.iter_mut().enumerate() {
-        let i = first + r;
+    for (i, slot) in out.iter_mut().enumerate() {
         s.mean.clear();
         s.raw_log_var.clear();
         for k in 0..m {
@@ -201,7 +194,7 @@ fn divergences_cpu(f: &Fitted, x: &[f32], cfg: &EnsembleConfig) -> Vec<f32> {
         m,
         dz,
     };
-    score_rows(o, cfg, 0, &mut Scratch::default(), &mut out);
+    score_rows(o, cfg, &mut Scratch::default(), &mut out);
     out
 }
 

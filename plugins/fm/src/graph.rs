@@ -197,7 +197,7 @@ mod tests {
                 .unwrap();
             let want = reference(&field, &y, &c, dz, dc, steps);
             // The CPU path of fit, its rows split between 3 threads.
-            let cpu = crate::proxy_cpu::scores(&field, &y, &c, dz, steps, 3);
+            let cpu = crate::proxy_cpu::scores(&field, &y, &c, dz, steps, 3).unwrap();
             for ((g, w), p) in got.iter().zip(&want).zip(&cpu) {
                 assert!(
                     (g - w).abs() <= 1e-4 * w.abs().max(1.0),

@@ -284,7 +284,7 @@ impl Surrogate for FlowMatching {
                 .collect()
         };
         let (ys, cs) = (pick(&data.y, dz), pick(&data.c, dz + du));
-        let scores = proxy_cpu::scores(&fitted.field, &ys, &cs, dz, self.config.steps, threads);
+        let scores = proxy_cpu::scores(&fitted.field, &ys, &cs, dz, self.config.steps, threads)?;
         fitted.novelty = novelty_amount(&scores);
         self.fitted = Some(fitted);
         Ok(())

@@ -6,7 +6,8 @@
 //! number of threads.
 
 use oodtool_mlp::gemm::{sgemm, View};
-use oodtool_mlp::{forward_layers, vexp, Mlp};
+use oodtool_mlp::{affine, forward_layers, vexp, Mlp};
+use oodtool_sdk::PluginError;
 
 /// 0.5 ||y_L||^2 of each row of `y` [n, dz] given `cond` [n, dc], both
 /// standardized, after `steps` Euler steps of the field.
@@ -17,43 +18,33 @@ pub fn scores(
     dz: usize,
     steps: usize,
     threads: usize,
-) -> Vec<f32> {
+) -> Result<Vec<f32>, PluginError> {
     let n = y.len() / dz;
     let mut out = vec![0.0; n];
     if n == 0 {
-        return out;
+        return Ok(out);
     }
     let dc = cond.len() / n;
     let rows = n.div_ceil(threads.max(1));
-    std::thread::scope(|scope| {
-        for ((o, y), c) in out
-            .chunks_mut(rows)
-            .zip(y.chunks(rows * dz))
-            .zip(cond.chunks(rows * dc))
-        {
-            scope.spawn(move || score_rows(field, y, c, dz, steps, o));
-        }
-    });
-    out
+    let jobs = out
+        .chunks_mut(rows)
+        .zip(y.chunks(rows * dz))
+        .zip(cond.chunks(rows * dc));
+    oodtool_mlp::parallel::run_jobs(jobs, |((o, y), c)| {
+        score_rows(field, y, c, dz, steps, o);
+        Ok(())
+    })?;
+    Ok(out)
 }
 
 fn score_rows(field: &Mlp, y0: &[f32], cond: &[f32], dz: usize, steps: usize, out: &mut [f32]) {
     let n = out.len();
     let first = &field.layers[0];
     let width = first.n_out;
-    let dc = first.n_in - dz - 1;
     let (w_y, rest) = first.w.split_at(dz * width);
     let (w_s, w_c) = rest.split_at(width);
-    let mut c_part = Vec::with_capacity(n * width);
-    for _ in 0..n {
-        c_part.extend_from_slice(&first.b);
-    }
-    sgemm(
-        View::rows(cond, n, dc),
-        View::rows(w_c, dc, width),
-        1.0,
-        &mut c_part,
-    );
+    let mut c_part = Vec::new();
+    affine(cond, n, w_c, &first.b, &mut c_part);
     let h = 1.0 / steps as f32;
     let mut y = y0.to_vec();
     let (mut pre, mut a, mut b) = (Vec::new(), Vec::new(), Vec::new());

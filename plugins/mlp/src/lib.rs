@@ -12,8 +12,8 @@ mod trainer;
 pub mod vexp;
 
 pub use columns::{novelty_amount, Categorical, Columns};
-pub use mlp::{floored, forward_layers, Layer, Mlp};
-pub use trainer::{Trainer, BLOCK_ROWS};
+pub use mlp::{affine, floored, forward_layers, Layer, Mlp};
+pub use trainer::Trainer;
 
 /// The threads a `threads` setting of 0 (one per core) or more stands for.
 pub fn threads(setting: usize) -> usize {

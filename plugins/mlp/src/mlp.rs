@@ -18,17 +18,25 @@ pub struct Layer {
 impl Layer {
     /// `out` = `x` [rows, n_in] . w + b, [rows, n_out].
     pub fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
-        out.clear();
-        for _ in 0..rows {
-            out.extend_from_slice(&self.b);
-        }
-        sgemm(
-            View::rows(x, rows, self.n_in),
-            View::rows(&self.w, self.n_in, self.n_out),
-            1.0,
-            out,
-        );
+        affine(x, rows, &self.w, &self.b, out);
     }
+}
+
+/// `out` = `x` [rows, n_in] . `w` [n_in, n_out] + `b` [n_out], row-major,
+/// n_out being `b`'s length: a layer, or a slice of a layer's rows.
+pub fn affine(x: &[f32], rows: usize, w: &[f32], b: &[f32], out: &mut Vec<f32>) {
+    let n_out = b.len();
+    let n_in = w.len().checked_div(n_out).unwrap_or(0);
+    out.clear();
+    for _ in 0..rows {
+        out.extend_from_slice(b);
+    }
+    sgemm(
+        View::rows(x, rows, n_in),
+        View::rows(w, n_in, n_out),
+        1.0,
+        out,
+    );
 }
 
 /// SiLU hidden layers, linear output.

@@ -21,7 +21,7 @@ where
             .into_iter()
             .map(|h| {
                 h.join()
-                    .unwrap_or_else(|_| Err(PluginError::score("a scoring thread panicked")))
+                    .unwrap_or_else(|_| Err(PluginError::score("a worker thread panicked")))
             })
             .fold(mine, |acc, r| acc.and(r))
     })
