@@ -9,6 +9,39 @@ pub fn in_process<T: Surrogate>() -> Result<PluginLibrary, LoadError> {
     PluginLibrary::from_module(crate::root_module_for::<T>())
 }
 
+/// A fitted plugin's saved state, its scores of some queries, and its
+/// configuration as it reports it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fitted {
+    pub state: Vec<u8>,
+    pub scores: Vec<f32>,
+    pub config_json: String,
+}
+
+/// Creates `T` from `config_json` through the ABI, fits it on `train` with
+/// `seed`, scores `queries` and saves its state: for comparing what two
+/// configurations (or two seeds) give.
+pub fn fit_and_score<T: Surrogate>(
+    config_json: &str,
+    train: &Transitions<'_>,
+    queries: &Transitions<'_>,
+    seed: u64,
+) -> Result<Fitted, PluginError> {
+    let mut fitted = library::<T>()?.create(config_json)?;
+    fitted.fit(train, seed, &mut NoProgress)?;
+    let mut scores = vec![0.0; queries.len()];
+    fitted.score(queries, &mut scores)?;
+    Ok(Fitted {
+        state: fitted.save()?,
+        scores,
+        config_json: fitted.config_json()?,
+    })
+}
+
+fn library<T: Surrogate>() -> Result<PluginLibrary, PluginError> {
+    in_process::<T>().map_err(|e| PluginError::new(crate::ErrorKind::Other, e.to_string()))
+}
+
 /// What [`check_roundtrip`] measured.
 #[derive(Debug, Clone)]
 pub struct Roundtrip {
@@ -26,16 +59,12 @@ pub fn check_roundtrip<T: Surrogate>(
     queries: &Transitions<'_>,
     seed: u64,
 ) -> Result<Roundtrip, PluginError> {
-    let lib =
-        in_process::<T>().map_err(|e| PluginError::new(crate::ErrorKind::Other, e.to_string()))?;
-    let mut fitted = lib.create(config_json)?;
-    fitted.fit(train, seed, &mut NoProgress)?;
-    let mut scores = vec![0.0; queries.len()];
-    fitted.score(queries, &mut scores)?;
-    let state = fitted.save()?;
-    let config = fitted.config_json()?;
-
-    let mut restored = lib.create(&config)?;
+    let Fitted {
+        state,
+        scores,
+        config_json: config,
+    } = fit_and_score::<T>(config_json, train, queries, seed)?;
+    let mut restored = library::<T>()?.create(&config)?;
     restored.load(&state)?;
     let mut again = vec![0.0; queries.len()];
     restored.score(queries, &mut again)?;

@@ -110,23 +110,16 @@ fn bad_config_names_the_key() {
 fn threads_change_neither_the_trained_state_nor_the_scores() {
     let train = set(900, 0.0, 4);
     let q = set(333, 1.0, 5);
-    let lib = testing::in_process::<Ensemble>().unwrap();
     let run = |threads: usize| {
         let cfg = format!(r#"{{"members": 3, "width": 16, "epochs": 4, "threads": {threads}}}"#);
-        let mut d = lib.create(&cfg).unwrap();
-        d.fit(&train.view(), 7, &mut oodtool_sdk::NoProgress)
-            .unwrap();
-        let mut s = vec![0.0; q.n];
-        d.score(&q.view(), &mut s).unwrap();
-        (d.save().unwrap(), s)
+        testing::fit_and_score::<Ensemble>(&cfg, &train.view(), &q.view(), 7).unwrap()
     };
-    let (state_1, one) = run(1);
-    let (state_3, three) = run(3);
+    let (one, three) = (run(1), run(3));
     assert!(
-        state_1 == state_3,
+        one.state == three.state,
         "the trained state depends on the threads"
     );
-    for (a, b) in one.iter().zip(&three) {
+    for (a, b) in one.scores.iter().zip(&three.scores) {
         // ONNX Runtime's GEMM may round a row differently by batch size.
         assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{a} vs {b}");
     }

@@ -4,7 +4,7 @@
 //! and three split it; the results must agree.
 
 use oodtool_fm::FlowMatching;
-use oodtool_sdk::{testing, NoProgress, Transitions};
+use oodtool_sdk::{testing, Transitions};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
@@ -22,22 +22,16 @@ fn threads_change_neither_the_trained_state_nor_the_scores() {
     let (qz, qu, qzp) = (draw(nq, dz, 0.5), draw(nq, du, 0.0), draw(nq, dz, 1.0));
     let train = Transitions::new(n, dz, du, &z, &u, &zp).unwrap();
     let q = Transitions::new(nq, dz, du, &qz, &qu, &qzp).unwrap();
-    let lib = testing::in_process::<FlowMatching>().unwrap();
     let run = |threads: usize| {
         let cfg = format!(r#"{{"width": 32, "depth": 2, "epochs": 3, "threads": {threads}}}"#);
-        let mut d = lib.create(&cfg).unwrap();
-        d.fit(&train, 3, &mut NoProgress).unwrap();
-        let mut s = vec![0.0; nq];
-        d.score(&q, &mut s).unwrap();
-        (d.save().unwrap(), s)
+        testing::fit_and_score::<FlowMatching>(&cfg, &train, &q, 3).unwrap()
     };
-    let (state_1, one) = run(1);
-    let (state_3, three) = run(3);
+    let (one, three) = (run(1), run(3));
     assert!(
-        state_1 == state_3,
+        one.state == three.state,
         "the trained state depends on the threads"
     );
-    for (a, b) in one.iter().zip(&three) {
+    for (a, b) in one.scores.iter().zip(&three.scores) {
         // ONNX Runtime's GEMM may round a row differently by batch size.
         assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{a} vs {b}");
     }
