@@ -56,6 +56,7 @@ lever_args() {
     # twin trained as long.
     det_long) echo "--steps 24000" ;;
     det_g0.15_long) echo "--lam 10 --support zu --u-scale 4 --g 0.15 --steps 24000" ;;
+    det_g0.5_long) echo "--lam 10 --support zu --u-scale 4 --g 0.5 --steps 24000" ;;
     *) echo "unknown lever '$1'" >&2; return 1 ;;
   esac
 }

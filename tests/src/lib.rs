@@ -5,6 +5,7 @@
 //! (the `oodtool` binary and the plugin cdylibs beside it); the fixtures are
 //! built on first use into `target/fixtures`.
 
+pub mod heldout;
 pub mod stats;
 
 use std::path::{Path, PathBuf};

@@ -203,6 +203,49 @@ fn features(t: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
     out.extend_from_slice(t.u_row(i));
 }
 
+impl Ensemble {
+    /// The members' Gaussian negative log-likelihood of z_pred given (z, u)
+    /// on `rows`, averaged over members, rows and dimensions, in
+    /// standardized units: the loss each member is trained on, for judging a
+    /// fit on rows it did not see.
+    pub fn nll(&self, rows: &Transitions<'_>) -> Result<f64, PluginError> {
+        let f = self
+            .fitted
+            .as_ref()
+            .ok_or_else(|| PluginError::score("the ensemble has not been fitted"))?;
+        if rows.dz() + rows.du() != f.din || rows.dz() != f.dz {
+            return Err(PluginError::data(format!(
+                "rows have Dz = {}, Du = {}; the ensemble was fitted on Dz = {}, Du = {}",
+                rows.dz(),
+                rows.du(),
+                f.dz,
+                f.din - f.dz
+            )));
+        }
+        let n = rows.len();
+        let mut x = Vec::with_capacity(n * f.din);
+        for i in 0..n {
+            features(rows, i, &mut x);
+        }
+        f.x_cols.standardize(&mut x);
+        let mut y = rows.z_pred().to_vec();
+        f.y_cols.standardize(&mut y);
+        let data = train::Data {
+            x,
+            y,
+            din: f.din,
+            dz: f.dz,
+        };
+        let idx: Vec<usize> = (0..n).collect();
+        let total: f64 = f
+            .members
+            .iter()
+            .map(|m| train::nll(m, &data, &idx, self.config.min_log_var))
+            .sum();
+        Ok(total / f.members.len() as f64)
+    }
+}
+
 impl Surrogate for Ensemble {
     type Config = EnsembleConfig;
 

@@ -204,6 +204,54 @@ impl Fitted {
     }
 }
 
+impl FlowMatching {
+    /// The flow-matching loss of the fitted field on `rows`, for judging a
+    /// fit on rows it did not see: the mean over values of
+    /// (v(y_s, s | z, u) - (eps - y))^2, with y the standardized z_pred and
+    /// y_s = (1 - s) y + s eps, for the given times `s` (one per row) and
+    /// noise `eps` (Dz per row, in standardized units, where the base is
+    /// N(0, I)). Training minimises this loss with fresh s and eps.
+    pub fn regression_loss(
+        &self,
+        rows: &Transitions<'_>,
+        s: &[f32],
+        eps: &[f32],
+    ) -> Result<f64, PluginError> {
+        let f = self
+            .fitted
+            .as_ref()
+            .ok_or_else(|| PluginError::score("the flow has not been fitted"))?;
+        let (n, dz) = (rows.len(), f.dz);
+        if rows.dz() != dz || rows.du() != f.du || s.len() != n || eps.len() != n * dz {
+            return Err(PluginError::data(format!(
+                "{n} rows with Dz = {}, Du = {}, {} times and {} noise values; the flow takes Dz = {dz}, Du = {}, one time and Dz noise values a row",
+                rows.dz(),
+                rows.du(),
+                s.len(),
+                eps.len(),
+                f.du
+            )));
+        }
+        let (mut x, mut target) = (Vec::new(), Vec::new());
+        let (mut y, mut c) = (Vec::with_capacity(dz), Vec::new());
+        for i in 0..n {
+            y.clear();
+            y.extend_from_slice(rows.z_pred_row(i));
+            f.y.standardize(&mut y);
+            f.condition(rows, i, &mut c);
+            train::push_example(
+                &y,
+                &c,
+                s[i],
+                &eps[i * dz..(i + 1) * dz],
+                &mut x,
+                &mut target,
+            );
+        }
+        Ok(train::loss(&f.field, &x, &target, n))
+    }
+}
+
 impl Surrogate for FlowMatching {
     type Config = FmConfig;
 

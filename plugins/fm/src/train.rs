@@ -15,6 +15,22 @@ pub struct Data {
     pub dc: usize,
 }
 
+/// Appends the input (y_s, s, c) and the target eps - y of one row, with
+/// y_s = (1 - s) y + s eps.
+pub fn push_example(
+    y: &[f32],
+    c: &[f32],
+    s: f32,
+    eps: &[f32],
+    x: &mut Vec<f32>,
+    target: &mut Vec<f32>,
+) {
+    x.extend(y.iter().zip(eps).map(|(a, e)| (1.0 - s) * a + s * e));
+    x.push(s);
+    x.extend_from_slice(c);
+    target.extend(y.iter().zip(eps).map(|(a, e)| e - a));
+}
+
 /// Inputs (y_s, s, c) and targets eps - z_pred for the rows `idx`, with
 /// fresh s and eps from `rng`.
 fn batch(data: &Data, idx: &[usize], rng: &mut StdRng) -> (Vec<f32>, Vec<f32>) {
@@ -23,18 +39,15 @@ fn batch(data: &Data, idx: &[usize], rng: &mut StdRng) -> (Vec<f32>, Vec<f32>) {
     let mut target = Vec::with_capacity(idx.len() * dz);
     for &i in idx {
         let s: f32 = rng.gen();
-        let y = &data.y[i * dz..(i + 1) * dz];
         let eps: Vec<f32> = (0..dz).map(|_| rng.sample(StandardNormal)).collect();
-        x.extend(y.iter().zip(&eps).map(|(a, e)| (1.0 - s) * a + s * e));
-        x.push(s);
-        x.extend_from_slice(&data.c[i * dc..(i + 1) * dc]);
-        target.extend(y.iter().zip(&eps).map(|(a, e)| e - a));
+        let (y, c) = (&data.y[i * dz..(i + 1) * dz], &data.c[i * dc..(i + 1) * dc]);
+        push_example(y, c, s, &eps, &mut x, &mut target);
     }
     (x, target)
 }
 
 /// The mean squared error of the field on the inputs `x` against `t`.
-fn loss(field: &Mlp, x: &[f32], t: &[f32], n: usize) -> f64 {
+pub fn loss(field: &Mlp, x: &[f32], t: &[f32], n: usize) -> f64 {
     let (mut a, mut b) = (Vec::new(), Vec::new());
     let out = field.forward(x, n, &mut a, &mut b);
     let sum: f64 = out
