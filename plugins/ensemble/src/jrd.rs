@@ -16,8 +16,8 @@
 
 /// Independent accumulators, so that the loop over dimensions vectorizes.
 const LANES: usize = 8;
-/// Rows of lanes multiplied before the products are renormalized: with
-/// log-variances within +-80 a product of 8 stays inside f64's range.
+/// Rows of lanes multiplied before one logarithm is taken: with
+/// log-variances within +-80 a lane's product of 8 stays inside f64's range.
 const ROWS: usize = 8;
 
 /// sum_d [log S_d + diff_d^2 / S_d] for one pair of members, one logarithm
@@ -48,37 +48,124 @@ fn renormalize(prod: &mut [f64; LANES], exponent: &mut i64) -> bool {
     true
 }
 
-/// The same sum with the logarithms of the S_d taken as one logarithm of
-/// their product, kept in range by carrying its binary exponent aside.
-fn pair_exponent(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
-    let d = mi.len();
-    let full = d / LANES * LANES;
-    let (mut quad, mut prod) = ([0.0f64; LANES], [1.0f64; LANES]);
-    let mut exponent = 0i64;
-    for (r, base) in (0..full).step_by(LANES).enumerate() {
+/// quad[l] += diff^2 / S and prod[l] *= S over the values `range` (whole
+/// rows of LANES), lane l taking the values at l mod LANES.
+fn accumulate_plain(
+    (mi, vi, mj, vj): Pair<'_>,
+    range: std::ops::Range<usize>,
+    quad: &mut [f64; LANES],
+    prod: &mut [f64; LANES],
+) {
+    for base in range.step_by(LANES) {
         for l in 0..LANES {
             let s = vi[base + l] + vj[base + l];
             let diff = mi[base + l] - mj[base + l];
             quad[l] += diff * diff / s;
             prod[l] *= s;
         }
-        if (r + 1) % ROWS == 0 && !renormalize(&mut prod, &mut exponent) {
+    }
+}
+
+/// [`accumulate_plain`] four lanes to a register: the same operations in
+/// the same order on each lane (no fused multiply-add), so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn accumulate_avx(
+    (mi, vi, mj, vj): Pair<'_>,
+    range: std::ops::Range<usize>,
+    quad: &mut [f64; LANES],
+    prod: &mut [f64; LANES],
+) {
+    use std::arch::x86_64::*;
+    assert!(range.end <= mi.len().min(vi.len()).min(mj.len()).min(vj.len()));
+    // SAFETY: every load reads 4 values at base + 0 or 4 (< range.end, a
+    // multiple of LANES = 8), within the slices by the assert; the
+    // accumulators are arrays of 8.
+    unsafe {
+        let (mut q0, mut q1) = (
+            _mm256_loadu_pd(quad.as_ptr()),
+            _mm256_loadu_pd(quad.as_ptr().add(4)),
+        );
+        let (mut p0, mut p1) = (
+            _mm256_loadu_pd(prod.as_ptr()),
+            _mm256_loadu_pd(prod.as_ptr().add(4)),
+        );
+        for base in range.step_by(LANES) {
+            // A macro, not a closure: a closure would not inherit AVX.
+            macro_rules! ld {
+                ($v:expr, $o:expr) => {
+                    _mm256_loadu_pd($v.as_ptr().add(base + $o))
+                };
+            }
+            let (s0, s1) = (
+                _mm256_add_pd(ld!(vi, 0), ld!(vj, 0)),
+                _mm256_add_pd(ld!(vi, 4), ld!(vj, 4)),
+            );
+            let (d0, d1) = (
+                _mm256_sub_pd(ld!(mi, 0), ld!(mj, 0)),
+                _mm256_sub_pd(ld!(mi, 4), ld!(mj, 4)),
+            );
+            q0 = _mm256_add_pd(q0, _mm256_div_pd(_mm256_mul_pd(d0, d0), s0));
+            q1 = _mm256_add_pd(q1, _mm256_div_pd(_mm256_mul_pd(d1, d1), s1));
+            p0 = _mm256_mul_pd(p0, s0);
+            p1 = _mm256_mul_pd(p1, s1);
+        }
+        _mm256_storeu_pd(quad.as_mut_ptr(), q0);
+        _mm256_storeu_pd(quad.as_mut_ptr().add(4), q1);
+        _mm256_storeu_pd(prod.as_mut_ptr(), p0);
+        _mm256_storeu_pd(prod.as_mut_ptr().add(4), p1);
+    }
+}
+
+/// One pair's means and variances: (mean_i, var_i, mean_j, var_j).
+type Pair<'a> = (&'a [f64], &'a [f64], &'a [f64], &'a [f64]);
+
+fn accumulate(
+    pair: Pair<'_>,
+    range: std::ops::Range<usize>,
+    quad: &mut [f64; LANES],
+    prod: &mut [f64; LANES],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX.
+        return unsafe { accumulate_avx(pair, range, quad, prod) };
+    }
+    accumulate_plain(pair, range, quad, prod)
+}
+
+/// The same sum with the logarithms of the S_d taken as one logarithm of
+/// their product per ROWS x LANES values; where that product leaves f64's
+/// normal range, the lanes' binary exponents are carried aside instead.
+fn pair_exponent(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
+    let d = mi.len();
+    let full = d / LANES * LANES;
+    let mut quad = [0.0f64; LANES];
+    let (mut logs, mut exponent) = (0.0f64, 0i64);
+    for start in (0..full).step_by(ROWS * LANES) {
+        let end = (start + ROWS * LANES).min(full);
+        let mut prod = [1.0f64; LANES];
+        accumulate((mi, vi, mj, vj), start..end, &mut quad, &mut prod);
+        let all: f64 = prod.iter().product();
+        // A subnormal lane would lose digits even where the product is normal.
+        if all.is_normal() && prod.iter().all(|p| p.is_normal()) {
+            logs += all.ln();
+        } else if renormalize(&mut prod, &mut exponent) {
+            // LANES values in [1, 2): their product is below 2^LANES.
+            logs += prod.iter().product::<f64>().ln();
+        } else {
             return pair_exponent_plain(mi, vi, mj, vj);
         }
     }
-    if !renormalize(&mut prod, &mut exponent) {
-        return pair_exponent_plain(mi, vi, mj, vj);
-    }
-    // LANES values in [1, 2): their product is below 2^LANES.
-    let logs = prod.iter().product::<f64>().ln() + exponent as f64 * std::f64::consts::LN_2;
     let rest = pair_exponent_plain(&mi[full..], &vi[full..], &mj[full..], &vj[full..]);
-    logs + quad.iter().sum::<f64>() + rest
+    logs + exponent as f64 * std::f64::consts::LN_2 + quad.iter().sum::<f64>() + rest
 }
 
 /// Buffers reused between calls of [`jrd_with`].
 #[derive(Debug, Default)]
 pub struct Scratch {
     x: Vec<f64>,
+    zeros: Vec<f64>,
     mean: Vec<f64>,
     var: Vec<f64>,
     diag: Vec<f64>,
@@ -129,33 +216,24 @@ pub fn jrd_floored_with(
     for v in scratch.var.iter_mut() {
         *v = e_floor * (1.0 + *v);
     }
-    for (v, &r) in scratch.var.iter_mut().zip(raw) {
-        if f64::from(r) - floor > 30.0 {
-            *v = f64::from(r).exp();
+    // Rare, so looked for once before the loop that mends it.
+    if raw.iter().any(|&r| f64::from(r) - floor > 30.0) {
+        for (v, &r) in scratch.var.iter_mut().zip(raw) {
+            if f64::from(r) - floor > 30.0 {
+                *v = f64::from(r).exp();
+            }
         }
     }
     scratch.diag.clear();
+    scratch.zeros.resize(d, 0.0);
     for i in 0..m {
-        let sum_log_var = sum_of_logs(&scratch.var[i * d..(i + 1) * d]);
-        scratch
-            .diag
-            .push(d as f64 * std::f64::consts::LN_2 + sum_log_var);
+        // sum_d log(2 var_id) is a pair's exponent with itself (S = 2 var,
+        // no mean difference): one logarithm for the member.
+        let v = &scratch.var[i * d..(i + 1) * d];
+        let zeros = &scratch.zeros[..d];
+        scratch.diag.push(pair_exponent(zeros, v, zeros, v));
     }
     from_variances(scratch, mean, m, d)
-}
-
-/// sum_k log v_k, one logarithm per ROWS values.
-fn sum_of_logs(v: &[f64]) -> f64 {
-    v.chunks(ROWS)
-        .map(|c| {
-            let prod: f64 = c.iter().product();
-            if prod.is_normal() {
-                prod.ln()
-            } else {
-                c.iter().map(|x| x.ln()).sum()
-            }
-        })
-        .sum()
 }
 
 /// The divergence from the variances and the diagonal terms
@@ -201,4 +279,44 @@ fn from_variances(scratch: &mut Scratch, mean: &[f32], m: usize, d: usize) -> f6
     let mixture = -(lse - 2.0 * (m as f64).ln());
     let members: f64 = diag.iter().map(|s| 0.5 * s).sum::<f64>() / m as f64;
     mixture - members
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{rngs::StdRng, Rng, SeedableRng};
+
+    #[test]
+    fn the_wide_pair_loop_gives_the_plain_loops_bits() {
+        let mut rng = StdRng::seed_from_u64(4);
+        for d in [8, 64, 72, 200, 640] {
+            let mut draw =
+                |lo: f64, hi: f64| -> Vec<f64> { (0..d).map(|_| rng.gen_range(lo..hi)).collect() };
+            let (mi, mj) = (draw(-3.0, 3.0), draw(-3.0, 3.0));
+            let (vi, vj) = (draw(1e-3, 40.0), draw(1e-3, 40.0));
+            let full = d / LANES * LANES;
+            let mut plain = ([0.5; LANES], [1.5; LANES]);
+            accumulate_plain((&mi, &vi, &mj, &vj), 0..full, &mut plain.0, &mut plain.1);
+            let mut wide = ([0.5; LANES], [1.5; LANES]);
+            accumulate((&mi, &vi, &mj, &vj), 0..full, &mut wide.0, &mut wide.1);
+            assert_eq!(
+                plain.0.map(f64::to_bits),
+                wide.0.map(f64::to_bits),
+                "d = {d}"
+            );
+            assert_eq!(
+                plain.1.map(f64::to_bits),
+                wide.1.map(f64::to_bits),
+                "d = {d}"
+            );
+            let (fast, slow) = (
+                pair_exponent(&mi, &vi, &mj, &vj),
+                pair_exponent_plain(&mi, &vi, &mj, &vj),
+            );
+            assert!(
+                (fast - slow).abs() <= 1e-9 * slow.abs().max(1.0),
+                "d = {d}: {fast} vs {slow}"
+            );
+        }
+    }
 }

@@ -138,14 +138,19 @@ fn jrd_by_the_formula(mean: &[f32], log_var: &[f32], m: usize, d: usize) -> f64 
 #[test]
 fn pairwise_shortcuts_match_the_formula() {
     let mut rng = StdRng::seed_from_u64(11);
-    // The last case has log-variances whose 8-dimension products leave
-    // f64's range, so the per-dimension fallback runs.
+    // The last cases have log-variances whose products leave f64's range:
+    // over 64 dimensions (the lanes' exponents carried aside), and over 8 in
+    // one lane (the per-dimension fallback); 200 dimensions take several
+    // blocks of 64.
     for (m, d, spread) in [
         (2, 1, 1.0),
         (3, 7, 2.0),
         (10, 64, 3.0),
         (5, 17, 8.0),
+        (3, 200, 6.0),
+        (4, 64, 30.0),
         (4, 24, 120.0),
+        (3, 64, 120.0),
     ] {
         let mean: Vec<f32> = (0..m * d).map(|_| rng.gen_range(-2.0..2.0)).collect();
         let log_var: Vec<f32> = (0..m * d).map(|_| rng.gen_range(-spread..spread)).collect();

@@ -111,7 +111,7 @@ impl Trainer {
             backward(mlp, xb, rows, b);
         };
         // Each thread takes the next block when it finishes one, so that a
-        // thread that starts late (a spawn costs tens of microseconds) or
+        // thread that wakes late (the pool's threads sleep between steps) or
         // runs slow takes fewer.
         let queue = Mutex::new(
             self.blocks[..n_blocks]
@@ -127,9 +127,10 @@ impl Trainer {
                 None => break,
             }
         };
-        std::thread::scope(|scope| {
+        let work = &work;
+        rayon::in_place_scope(|scope| {
             for _ in 1..self.threads.min(n_blocks) {
-                scope.spawn(work);
+                scope.spawn(move |_| work());
             }
             work();
         });
