@@ -14,7 +14,10 @@
 //! median with a bootstrap interval. Then the detector itself, through the
 //! real plugin and the loader: fit time, state size, save and load (which
 //! rebuilds a flat index, and assigns an IVF index's references to its saved
-//! centroids). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set only.
+//! centroids). On the Dz = 1536 set, IVF-PQ too (FAISS's own index, not
+//! the plugin's: compressed codes, to see whether they save memory at the
+//! recall the plugin needs). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set
+//! only, `OODTOOL_KNN_SCALE=wide` the Dz = 1536 set only.
 
 use std::time::Instant;
 
@@ -236,6 +239,88 @@ fn study(data: &Data, nlists: &[usize], probes: &[usize]) {
     }
 }
 
+/// IVF-PQ from FAISS's index factory (`descr`, e.g. "IVF1024,PQ96"): the
+/// coarse cells and product-quantized codes of the residuals (m bytes a
+/// vector), trained on 65536 evenly spaced rows. Recall@20 against flat per
+/// probe count and time ratios to flat, as `study` prints them. (Re-ranking
+/// the candidates by exact distance, FAISS's RFlat, would keep every full
+/// vector again, so it cannot save memory.)
+fn pq_study(data: &Data, flat: &mut KnnIndex, exact: &[i64], descr: &str, probes: &[usize]) {
+    use faiss::index::autotune::ParameterSpace;
+    use faiss::Index;
+    let t = Instant::now();
+    let mut index = faiss::index_factory(data.dz as u32, descr, faiss::MetricType::L2).unwrap();
+    let train = 65_536.min(data.n());
+    let rows: Vec<f32> = (0..train)
+        .flat_map(|i| {
+            let r = i * data.n() / train;
+            data.refs[r * data.dz..(r + 1) * data.dz].to_vec()
+        })
+        .collect();
+    index.train(&rows).unwrap();
+    index.add(&data.refs).unwrap();
+    let build = t.elapsed().as_secs_f64();
+    let ps = ParameterSpace::new().unwrap();
+    let set = |index: &faiss::index::IndexImpl, np: usize| {
+        ps.set_index_parameter(index, "nprobe", np as f64).unwrap();
+    };
+    let timed_pq = |index: &mut faiss::index::IndexImpl, q: &[f32]| {
+        let t = Instant::now();
+        index.search(q, K).unwrap();
+        t.elapsed().as_secs_f64()
+    };
+    // Codes (m bytes a vector at 8 bits), ids, centroids, codebooks.
+    let m: usize = descr
+        .split(',')
+        .find_map(|p| p.strip_prefix("PQ")?.split('x').next()?.parse().ok())
+        .unwrap_or(0);
+    let nlist: usize = descr
+        .split(',')
+        .find_map(|p| p.strip_prefix("IVF")?.parse().ok())
+        .unwrap_or(0);
+    let bytes = data.n() * (m + 8) + nlist * data.dz * 4 + 256 * data.dz * 4;
+    println!(
+        "{descr} (trained on {train} rows): build {build:.2} s, holds {:.0} MB",
+        mb(bytes as u64)
+    );
+    println!("| nprobe | recall@20 | batch 64: IVF-PQ / flat | batch 1024: IVF-PQ / flat |");
+    println!("|---|---|---|---|");
+    for &np in probes {
+        set(&index, np);
+        let labels: Vec<i64> = index
+            .search(&data.queries, K)
+            .unwrap()
+            .labels
+            .iter()
+            .map(|l| l.get().map_or(-1, |v| v as i64))
+            .collect();
+        let r = recall(exact, &labels);
+        let mut cells = Vec::new();
+        for batch in [64, QUERIES] {
+            let (mut f, mut p) = (Vec::new(), Vec::new());
+            for round in 0..ROUNDS {
+                let s = round % (QUERIES / batch);
+                let q = &data.queries[s * batch * data.dz..(s + 1) * batch * data.dz];
+                f.push(timed(flat, q));
+                p.push(timed_pq(&mut index, q));
+            }
+            let (lo, hi) = ratio_interval(&p, &f);
+            cells.push(format!("{:.3} [{lo:.3}, {hi:.3}]", median(&p) / median(&f)));
+        }
+        println!("| {np} | {r:.4} | {} | {} |", cells[0], cells[1]);
+    }
+}
+
+fn wide_study(probes: &[usize]) {
+    let wide = mixture(200_000, 1536, 2);
+    study(&wide, &[1024], probes);
+    let mut flat = build(&wide, &config(IndexKind::Flat, 0, 0));
+    let (_, exact) = search(&mut flat.index, &wide.queries);
+    for descr in ["IVF1024,PQ96", "IVF1024,PQ192"] {
+        pq_study(&wide, &mut flat.index, &exact, descr, &probes[..3]);
+    }
+}
+
 /// The detector through the real plugin: fit, state size, save, load.
 fn detector(data: &Data, json: &str) {
     let registry = registry_in(&[profile_dir()]);
@@ -278,9 +363,14 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
-    let small = std::env::var("OODTOOL_KNN_SCALE").is_ok_and(|v| v == "small");
+    let mode = std::env::var("OODTOOL_KNN_SCALE").unwrap_or_default();
+    let small = mode == "small";
     let probes = [4usize, 8, 16, 32, 64];
     println!("# kNN at scale (k = {K}, {ROUNDS} interleaved rounds)");
+    if mode == "wide" {
+        wide_study(&probes);
+        return;
+    }
     if small {
         let data = mixture(100_000, 64, 1);
         study(&data, &[256, 1024], &probes);
@@ -304,6 +394,5 @@ fn main() {
             study(&data, &[nlist], &probes);
         }
     }
-    let wide = mixture(200_000, 1536, 2);
-    study(&wide, &[1024], &probes);
+    wide_study(&probes);
 }

@@ -4,11 +4,28 @@
 //! microseconds starting and joining a thread.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::OnceLock;
 
 use oodtool_sdk::PluginError;
 
+/// The helper threads: one fewer than the cores, since the calling thread
+/// works too (with one per core, the spare thread's wake-ups took 6% from a
+/// 30 ms scoring call on two cores). None where threads cannot be started.
+pub fn pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: OnceLock<Option<rayon::ThreadPool>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(cores.saturating_sub(1).max(1))
+            .thread_name(|i| format!("oodtool-mlp-{i}"))
+            .build()
+            .ok()
+    })
+    .as_ref()
+}
+
 /// Runs `work` on each of `jobs`: the first on this thread, the others on
-/// rayon's pool. The first error is returned; a panicking job is an error,
+/// [`pool`] (or after it on this thread, without one). The first error is returned; a panicking job is an error,
 /// not a panic here.
 pub fn run_jobs<J, F>(jobs: impl IntoIterator<Item = J>, work: F) -> Result<(), PluginError>
 where
@@ -25,12 +42,20 @@ where
             .unwrap_or_else(|_| Err(PluginError::score("a worker thread panicked")))
     };
     let run = &run;
-    let mine = rayon::in_place_scope(|scope| {
-        for (j, slot) in others.into_iter().zip(results.iter_mut()) {
-            scope.spawn(move |_| *slot = run(j));
+    let mine = match pool() {
+        Some(pool) => pool.in_place_scope(|scope| {
+            for (j, slot) in others.into_iter().zip(results.iter_mut()) {
+                scope.spawn(move |_| *slot = run(j));
+            }
+            first.map_or(Ok(()), run)
+        }),
+        None => {
+            for (j, slot) in others.into_iter().zip(results.iter_mut()) {
+                *slot = run(j);
+            }
+            first.map_or(Ok(()), run)
         }
-        first.map_or(Ok(()), run)
-    });
+    };
     results.into_iter().fold(mine, |acc, r| acc.and(r))
 }
 

@@ -128,12 +128,15 @@ impl Trainer {
             }
         };
         let work = &work;
-        rayon::in_place_scope(|scope| {
-            for _ in 1..self.threads.min(n_blocks) {
-                scope.spawn(move |_| work());
-            }
-            work();
-        });
+        match crate::parallel::pool() {
+            Some(pool) => pool.in_place_scope(|scope| {
+                for _ in 1..self.threads.min(n_blocks) {
+                    scope.spawn(move |_| work());
+                }
+                work();
+            }),
+            None => work(),
+        }
         let blocks = &mut self.blocks[..n_blocks];
         let (head, rest) = blocks.split_at_mut(1);
         let total = &mut head[0].grads;
