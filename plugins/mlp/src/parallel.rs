@@ -25,8 +25,8 @@ pub fn pool() -> Option<&'static rayon::ThreadPool> {
 }
 
 /// Runs `work` on each of `jobs`: the first on this thread, the others on
-/// [`pool`] (or after it on this thread, without one). The first error is returned; a panicking job is an error,
-/// not a panic here.
+/// [`pool`] (or after it on this thread, without one). The first error is
+/// returned; a panicking job is an error, not a panic here.
 pub fn run_jobs<J, F>(jobs: impl IntoIterator<Item = J>, work: F) -> Result<(), PluginError>
 where
     J: Send,
