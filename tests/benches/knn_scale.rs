@@ -269,7 +269,9 @@ fn pq_study(data: &Data, flat: &mut KnnIndex, exact: &[i64], descr: &str, probes
         index.search(q, K).unwrap();
         t.elapsed().as_secs_f64()
     };
-    // Codes (m bytes a vector at 8 bits), ids, centroids, codebooks.
+    // Codes (m bytes a vector at 8 bits), ids, centroids, codebooks, and
+    // the table FAISS precomputes for L2 over residuals (nlist x m x 256
+    // floats, built whenever it stays under 2 GB).
     let m: usize = descr
         .split(',')
         .find_map(|p| p.strip_prefix("PQ")?.split('x').next()?.parse().ok())
@@ -278,7 +280,7 @@ fn pq_study(data: &Data, flat: &mut KnnIndex, exact: &[i64], descr: &str, probes
         .split(',')
         .find_map(|p| p.strip_prefix("IVF")?.parse().ok())
         .unwrap_or(0);
-    let bytes = data.n() * (m + 8) + nlist * data.dz * 4 + 256 * data.dz * 4;
+    let bytes = data.n() * (m + 8) + nlist * data.dz * 4 + 256 * data.dz * 4 + nlist * m * 256 * 4;
     println!(
         "{descr} (trained on {train} rows): build {build:.2} s, holds {:.0} MB",
         mb(bytes as u64)

@@ -23,8 +23,9 @@ const SEEDS: u64 = 3;
 const HELD_ROWS: usize = 2048;
 /// Flow times and noise draws per held-out row.
 const DRAWS: usize = 4;
-/// The largest ratio of held-out losses (oodtool / JAX) that counts.
-const LIMIT: f64 = 1.05;
+/// How much higher than JAX's the held-out loss may be, as a fraction of
+/// JAX's loss's size (a Gaussian NLL can be negative, so not as a ratio).
+const MARGIN: f64 = 0.05;
 
 /// `n` rows with z, u ~ N(0, I) and z_pred = tanh(A (z, u)) + sigma(z, u) n,
 /// n ~ N(0, I), sigma between 0.1 and 0.5; A is fixed, the rows are seeded.
@@ -48,7 +49,8 @@ fn structured(n: usize, dz: usize, du: usize, seed: u64) -> Set {
             .chain(&u[i * du..(i + 1) * du])
             .copied()
             .collect();
-        let sigma = 0.1 + 0.4 / (1.0 + (-(x[0] + x[dz])).exp());
+        let drive = x[0] + if du > 0 { x[dz] } else { 0.0 };
+        let sigma = 0.1 + 0.4 / (1.0 + (-drive).exp());
         for k in 0..dz {
             let h: f32 = (0..din).map(|j| x[j] * a[j * dz + k]).sum();
             z_pred.push(h.tanh() + sigma * noise[i * dz + k]);
@@ -143,8 +145,8 @@ pub fn compare(
 }
 
 impl std::fmt::Display for Comparison {
-    /// Both sides' mean and standard deviation over the seeds, and the ratio
-    /// of means against LIMIT.
+    /// Both sides' mean and standard deviation over the seeds, and the
+    /// difference of means against MARGIN times JAX's.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let (m, sd) = mean_sd(&self.ours);
         write!(f, "oodtool {m:.4} (sd {sd:.4})")?;
@@ -154,10 +156,11 @@ impl std::fmt::Display for Comparison {
         let (jm, jsd) = mean_sd(jax);
         write!(
             f,
-            "   jax {jm:.4} (sd {jsd:.4})   difference {:+.4}, ratio {:.3}  (limit {LIMIT}: {})",
+            "   jax {jm:.4} (sd {jsd:.4})   difference {:+.4}, {:+.1}% of JAX's (limit +{:.0}%: {})",
             m - jm,
-            m / jm,
-            if m / jm <= LIMIT { "met" } else { "not met" }
+            100.0 * (m - jm) / jm.abs(),
+            100.0 * MARGIN,
+            if m - jm <= MARGIN * jm.abs() { "met" } else { "not met" }
         )
     }
 }

@@ -134,6 +134,19 @@ fn accumulate(
     accumulate_plain(pair, range, quad, prod)
 }
 
+/// The product of the lanes, where every lane and every running product is
+/// normal: a subnormal one would lose digits that later, larger factors
+/// cannot give back.
+fn normal_product(prod: &[f64; LANES]) -> Option<f64> {
+    let mut all = 1.0f64;
+    let mut normal = true;
+    for p in prod {
+        all *= p;
+        normal &= p.is_normal() && all.is_normal();
+    }
+    normal.then_some(all)
+}
+
 /// The same sum with the logarithms of the S_d taken as one logarithm of
 /// their product per ROWS x LANES values; where that product leaves f64's
 /// normal range, the lanes' binary exponents are carried aside instead.
@@ -146,9 +159,7 @@ fn pair_exponent(mi: &[f64], vi: &[f64], mj: &[f64], vj: &[f64]) -> f64 {
         let end = (start + ROWS * LANES).min(full);
         let mut prod = [1.0f64; LANES];
         accumulate((mi, vi, mj, vj), start..end, &mut quad, &mut prod);
-        let all: f64 = prod.iter().product();
-        // A subnormal lane would lose digits even where the product is normal.
-        if all.is_normal() && prod.iter().all(|p| p.is_normal()) {
+        if let Some(all) = normal_product(&prod) {
             logs += all.ln();
         } else if renormalize(&mut prod, &mut exponent) {
             // LANES values in [1, 2): their product is below 2^LANES.
@@ -285,6 +296,20 @@ fn from_variances(scratch: &mut Scratch, mean: &[f32], m: usize, d: usize) -> f6
 mod tests {
     use super::*;
     use rand::{rngs::StdRng, Rng, SeedableRng};
+
+    #[test]
+    fn a_running_product_through_the_subnormals_is_not_trusted() {
+        // Lane products of about 2e-158, 2e-158, 8e-8 and five of 8e71: the
+        // product of the first three is subnormal, the whole one normal.
+        let pattern = [-46.0f64, -46.0, -2.9, 20.0, 20.0, 20.0, 20.0, 20.05];
+        let v: Vec<f64> = (0..64).map(|i| pattern[i % 8].exp()).collect();
+        let mean = vec![0.0f64; 64];
+        let (fast, slow) = (
+            pair_exponent(&mean, &v, &mean, &v),
+            pair_exponent_plain(&mean, &v, &mean, &v),
+        );
+        assert!((fast - slow).abs() <= 1e-9 * slow.abs(), "{fast} vs {slow}");
+    }
 
     #[test]
     fn the_wide_pair_loop_gives_the_plain_loops_bits() {
