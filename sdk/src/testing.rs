@@ -38,6 +38,22 @@ pub fn fit_and_score<T: Surrogate>(
     })
 }
 
+/// Creates `T` from `config_json` through the ABI, fits it on `train` with
+/// `seed`, and restores its saved state into a plain `T`: for reading what
+/// the plugin's own crate offers beyond the ABI (a held-out loss, say) from
+/// a fit made the way the host makes it.
+pub fn fit_restored<T: Surrogate>(
+    config_json: &str,
+    train: &Transitions<'_>,
+    seed: u64,
+) -> Result<T, PluginError> {
+    let mut fitted = library::<T>()?.create(config_json)?;
+    fitted.fit(train, seed, &mut NoProgress)?;
+    let mut plain = T::new(crate::parse_config(config_json)?)?;
+    plain.load(&fitted.save()?)?;
+    Ok(plain)
+}
+
 fn library<T: Surrogate>() -> Result<PluginLibrary, PluginError> {
     in_process::<T>().map_err(|e| PluginError::new(crate::ErrorKind::Other, e.to_string()))
 }

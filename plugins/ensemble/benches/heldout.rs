@@ -4,7 +4,7 @@
 //! same way (`oodtool_tests::heldout` says how). `make bench` runs it.
 
 use oodtool_ensemble::Ensemble;
-use oodtool_sdk::{testing, NoProgress, Surrogate};
+use oodtool_sdk::testing;
 use oodtool_tests::heldout;
 
 const CONFIG: &str = r#"{"epochs": 3, "batch": 256, "holdout": 0.0}"#;
@@ -16,13 +16,7 @@ fn main() {
         |d, seed| {
             // Fitted through the ABI, as the host fits it; the loss is read
             // from the saved state.
-            let mut det = testing::in_process::<Ensemble>()
-                .unwrap()
-                .create(CONFIG)
-                .unwrap();
-            det.fit(&d.train.view(), seed, &mut NoProgress).unwrap();
-            let mut e = Ensemble::new(serde_json::from_str(CONFIG).unwrap()).unwrap();
-            e.load(&det.save().unwrap()).unwrap();
+            let e = testing::fit_restored::<Ensemble>(CONFIG, &d.train.view(), seed).unwrap();
             e.nll(&d.held.view()).unwrap()
         },
         |file, seed| {

@@ -115,6 +115,20 @@ impl Fitted {
             workers: Vec::new(),
         }
     }
+
+    /// Refuses rows whose widths are not the fit's; `what` names them.
+    fn check_widths(&self, rows: &Transitions<'_>, what: &str) -> Result<(), PluginError> {
+        if rows.dz() + rows.du() != self.din || rows.dz() != self.dz {
+            return Err(PluginError::data(format!(
+                "{what} have Dz = {}, Du = {}; the ensemble was fitted on Dz = {}, Du = {}",
+                rows.dz(),
+                rows.du(),
+                self.dz,
+                self.din - self.dz
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// The largest member mean and log-variance the divergence takes: beyond
@@ -203,6 +217,15 @@ fn features(t: &Transitions<'_>, i: usize, out: &mut Vec<f32>) {
     out.extend_from_slice(t.u_row(i));
 }
 
+/// The (z, u) of every row of `t`, standardized by `cols`, into `out`.
+fn standardized_features(t: &Transitions<'_>, cols: &Columns, out: &mut Vec<f32>) {
+    out.clear();
+    for i in 0..t.len() {
+        features(t, i, out);
+    }
+    cols.standardize(out);
+}
+
 impl Ensemble {
     /// The members' Gaussian negative log-likelihood of z_pred given (z, u)
     /// on `rows`, averaged over members, rows and dimensions, in
@@ -213,21 +236,10 @@ impl Ensemble {
             .fitted
             .as_ref()
             .ok_or_else(|| PluginError::score("the ensemble has not been fitted"))?;
-        if rows.dz() + rows.du() != f.din || rows.dz() != f.dz {
-            return Err(PluginError::data(format!(
-                "rows have Dz = {}, Du = {}; the ensemble was fitted on Dz = {}, Du = {}",
-                rows.dz(),
-                rows.du(),
-                f.dz,
-                f.din - f.dz
-            )));
-        }
+        f.check_widths(rows, "rows")?;
         let n = rows.len();
-        let mut x = Vec::with_capacity(n * f.din);
-        for i in 0..n {
-            features(rows, i, &mut x);
-        }
-        f.x_cols.standardize(&mut x);
+        let mut x = Vec::new();
+        standardized_features(rows, &f.x_cols, &mut x);
         let mut y = rows.z_pred().to_vec();
         f.y_cols.standardize(&mut y);
         let data = train::Data {
@@ -364,21 +376,9 @@ impl Surrogate for Ensemble {
             .fitted
             .as_mut()
             .ok_or_else(|| PluginError::score("the ensemble has not been fitted"))?;
-        if queries.dz() + queries.du() != f.din || queries.dz() != f.dz {
-            return Err(PluginError::data(format!(
-                "queries have Dz = {}, Du = {}; the ensemble was fitted on Dz = {}, Du = {}",
-                queries.dz(),
-                queries.du(),
-                f.dz,
-                f.din - f.dz
-            )));
-        }
+        f.check_widths(queries, "queries")?;
         let (n, dz, m) = (queries.len(), f.dz, f.members.len());
-        f.x.clear();
-        for i in 0..n {
-            features(queries, i, &mut f.x);
-        }
-        f.x_cols.standardize(&mut f.x);
+        standardized_features(queries, &f.x_cols, &mut f.x);
         let threads = oodtool_mlp::threads(cfg.threads)
             .min(n.div_ceil(ROWS_PER_THREAD))
             .max(1);

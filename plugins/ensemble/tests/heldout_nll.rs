@@ -2,19 +2,12 @@
 //! state: it falls as training goes on, and refuses rows of another width.
 
 use oodtool_ensemble::Ensemble;
-use oodtool_sdk::{testing, NoProgress, Surrogate, Transitions};
+use oodtool_sdk::{testing, Transitions};
 use oodtool_tests::heldout::Data;
 
 fn fitted(epochs: usize, d: &Data) -> Ensemble {
     let cfg = format!(r#"{{"members": 3, "width": 16, "epochs": {epochs}, "holdout": 0.0}}"#);
-    let mut det = testing::in_process::<Ensemble>()
-        .unwrap()
-        .create(&cfg)
-        .unwrap();
-    det.fit(&d.train.view(), 1, &mut NoProgress).unwrap();
-    let mut e = Ensemble::new(serde_json::from_str(&cfg).unwrap()).unwrap();
-    e.load(&det.save().unwrap()).unwrap();
-    e
+    testing::fit_restored::<Ensemble>(&cfg, &d.train.view(), 1).unwrap()
 }
 
 #[test]

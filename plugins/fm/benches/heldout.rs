@@ -4,7 +4,7 @@
 //! says how). `make bench` runs it.
 
 use oodtool_fm::FlowMatching;
-use oodtool_sdk::{testing, NoProgress, Surrogate};
+use oodtool_sdk::testing;
 use oodtool_tests::heldout;
 
 const CONFIG: &str =
@@ -17,13 +17,7 @@ fn main() {
         |d, seed| {
             // Fitted through the ABI, as the host fits it; the loss is read
             // from the saved state.
-            let mut det = testing::in_process::<FlowMatching>()
-                .unwrap()
-                .create(CONFIG)
-                .unwrap();
-            det.fit(&d.train.view(), seed, &mut NoProgress).unwrap();
-            let mut f = FlowMatching::new(serde_json::from_str(CONFIG).unwrap()).unwrap();
-            f.load(&det.save().unwrap()).unwrap();
+            let f = testing::fit_restored::<FlowMatching>(CONFIG, &d.train.view(), seed).unwrap();
             f.regression_loss(&d.held.view(), &d.s, &d.eps).unwrap()
         },
         |file, seed| {

@@ -3,18 +3,12 @@
 //! the wrong shape.
 
 use oodtool_fm::FlowMatching;
-use oodtool_sdk::{testing, NoProgress, Surrogate};
+use oodtool_sdk::{testing, Surrogate};
 use oodtool_tests::heldout::Data;
 
 fn loss_after(epochs: usize, d: &Data) -> f64 {
     let cfg = format!(r#"{{"width": 32, "depth": 2, "epochs": {epochs}, "holdout": 0.0}}"#);
-    let mut det = testing::in_process::<FlowMatching>()
-        .unwrap()
-        .create(&cfg)
-        .unwrap();
-    det.fit(&d.train.view(), 1, &mut NoProgress).unwrap();
-    let mut f = FlowMatching::new(serde_json::from_str(&cfg).unwrap()).unwrap();
-    f.load(&det.save().unwrap()).unwrap();
+    let f = testing::fit_restored::<FlowMatching>(&cfg, &d.train.view(), 1).unwrap();
     f.regression_loss(&d.held.view(), &d.s, &d.eps).unwrap()
 }
 
@@ -30,16 +24,12 @@ fn the_held_out_loss_falls_with_training() {
 fn a_loss_needs_one_time_and_dz_noise_values_a_row() {
     let d = Data::new(256, 4, 2);
     let cfg = r#"{"width": 8, "depth": 1, "epochs": 1}"#;
-    let mut f = FlowMatching::new(serde_json::from_str(cfg).unwrap()).unwrap();
-    let unfitted = f.regression_loss(&d.held.view(), &d.s, &d.eps);
-    assert!(unfitted
-        .unwrap_err()
-        .to_string()
-        .contains("not been fitted"));
-    let state = testing::fit_and_score::<FlowMatching>(cfg, &d.train.view(), &d.train.view(), 0)
-        .unwrap()
-        .state;
-    f.load(&state).unwrap();
+    let unfitted = FlowMatching::new(oodtool_sdk::parse_config(cfg).unwrap()).unwrap();
+    let e = unfitted
+        .regression_loss(&d.held.view(), &d.s, &d.eps)
+        .unwrap_err();
+    assert!(e.to_string().contains("not been fitted"), "{e}");
+    let f = testing::fit_restored::<FlowMatching>(cfg, &d.train.view(), 0).unwrap();
     let e = f
         .regression_loss(&d.held.view(), &d.s[1..], &d.eps)
         .unwrap_err();

@@ -36,7 +36,12 @@ fn cells(nlist: usize, n: usize) -> usize {
 
 /// `size` rows evenly spaced over the `n` rows of `data` (all of them when
 /// `size` is 0 or at least `n`): a sample that does not depend on a seed.
-fn training_rows(data: &[f32], dz: usize, n: usize, size: usize) -> std::borrow::Cow<'_, [f32]> {
+pub fn training_rows(
+    data: &[f32],
+    dz: usize,
+    n: usize,
+    size: usize,
+) -> std::borrow::Cow<'_, [f32]> {
     if size == 0 || size >= n {
         return std::borrow::Cow::Borrowed(data);
     }

@@ -11,7 +11,7 @@ use oodtool_sdk::PluginError;
 /// The helper threads: one fewer than the cores, since the calling thread
 /// works too (with one per core, the spare thread's wake-ups took 6% from a
 /// 30 ms scoring call on two cores). None where threads cannot be started.
-pub fn pool() -> Option<&'static rayon::ThreadPool> {
+fn pool() -> Option<&'static rayon::ThreadPool> {
     static POOL: OnceLock<Option<rayon::ThreadPool>> = OnceLock::new();
     POOL.get_or_init(|| {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

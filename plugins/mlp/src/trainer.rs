@@ -127,16 +127,12 @@ impl Trainer {
                 None => break,
             }
         };
-        let work = &work;
-        match crate::parallel::pool() {
-            Some(pool) => pool.in_place_scope(|scope| {
-                for _ in 1..self.threads.min(n_blocks) {
-                    scope.spawn(move |_| work());
-                }
-                work();
-            }),
-            None => work(),
-        }
+        let workers = 0..self.threads.min(n_blocks);
+        crate::parallel::run_jobs(workers, |_| {
+            work();
+            Ok(())
+        })
+        .expect("a training thread panicked");
         let blocks = &mut self.blocks[..n_blocks];
         let (head, rest) = blocks.split_at_mut(1);
         let total = &mut head[0].grads;
