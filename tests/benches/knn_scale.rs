@@ -152,10 +152,11 @@ fn timed(index: &mut KnnIndex, queries: &[f32]) -> f64 {
 }
 
 /// Seconds of flat and of each probe count at one batch size, round by
-/// round, each round on the next slice of the queries.
+/// round, each round on the next slice of the queries; `other(nprobe, q)`
+/// times the approximate index on `q`.
 fn rounds(
     flat: &mut KnnIndex,
-    ivf: &mut KnnIndex,
+    mut other: impl FnMut(usize, &[f32]) -> f64,
     probes: &[usize],
     data: &Data,
     batch: usize,
@@ -167,11 +168,37 @@ fn rounds(
         let q = &data.queries[s * batch * data.dz..(s + 1) * batch * data.dz];
         f.push(timed(flat, q));
         for (j, &np) in probes.iter().enumerate() {
-            set_nprobe(ivf, np);
-            p[j].push(timed(ivf, q));
+            p[j].push(other(np, q));
         }
     }
     (f, p)
+}
+
+/// Times of flat and of `other` (as [`rounds`]) at batch 64 and 1024, as
+/// the table's cells: each ratio to flat with its interval, flat's time
+/// beside it when `with_flat`.
+fn ratio_cells(
+    flat: &mut KnnIndex,
+    mut other: impl FnMut(usize, &[f32]) -> f64,
+    probes: &[usize],
+    data: &Data,
+    with_flat: bool,
+) -> Vec<String> {
+    let mut cells = vec![String::new(); probes.len()];
+    for batch in [64, 1024.min(QUERIES)] {
+        let (f, p) = rounds(flat, &mut other, probes, data, batch);
+        for (cell, p) in cells.iter_mut().zip(&p) {
+            let (lo, hi) = ratio_interval(p, &f);
+            if with_flat {
+                cell.push_str(&format!(" {:.2} ms |", 1e3 * median(&f)));
+            }
+            cell.push_str(&format!(
+                " {:.3} [{lo:.3}, {hi:.3}] |",
+                median(p) / median(&f)
+            ));
+        }
+    }
+    cells
 }
 
 fn set_nprobe(index: &mut KnnIndex, nprobe: usize) {
@@ -184,7 +211,9 @@ fn mb(bytes: u64) -> f64 {
     bytes as f64 / 1e6
 }
 
-fn study(data: &Data, nlists: &[usize], probes: &[usize]) {
+/// Flat against IVF with each of `nlists` cells; the flat index and the
+/// exact neighbours of the queries are handed back for other comparisons.
+fn study(data: &Data, nlists: &[usize], probes: &[usize]) -> (KnnIndex, Vec<i64>) {
     println!(
         "\n## {} ({} queries held out)",
         data.label,
@@ -212,51 +241,43 @@ fn study(data: &Data, nlists: &[usize], probes: &[usize]) {
                 recall(&exact, &search(&mut ivf.index, &data.queries).1)
             })
             .collect();
-        let (f64s, p64) = rounds(&mut flat.index, &mut ivf.index, probes, data, 64);
-        let (f1k, p1k) = rounds(
-            &mut flat.index,
-            &mut ivf.index,
-            probes,
-            data,
-            1024.min(QUERIES),
-        );
+        let ivf = &mut ivf.index;
+        let time_ivf = |np: usize, q: &[f32]| {
+            set_nprobe(ivf, np);
+            timed(ivf, q)
+        };
+        let cells = ratio_cells(&mut flat.index, time_ivf, probes, data, true);
         println!(
             "| nprobe | recall@20 | batch 64: flat | IVF / flat | batch 1024: flat | IVF / flat |"
         );
         println!("|---|---|---|---|---|---|");
-        for (j, &np) in probes.iter().enumerate() {
-            let (lo64, hi64) = ratio_interval(&p64[j], &f64s);
-            let (lo1k, hi1k) = ratio_interval(&p1k[j], &f1k);
-            println!(
-                "| {np} | {:.4} | {:.2} ms | {:.3} [{lo64:.3}, {hi64:.3}] | {:.1} ms | {:.3} [{lo1k:.3}, {hi1k:.3}] |",
-                recalls[j],
-                1e3 * median(&f64s),
-                median(&p64[j]) / median(&f64s),
-                1e3 * median(&f1k),
-                median(&p1k[j]) / median(&f1k),
-            );
+        for ((np, r), cell) in probes.iter().zip(&recalls).zip(&cells) {
+            println!("| {np} | {r:.4} |{cell}");
         }
     }
+    (flat.index, exact)
 }
 
-/// IVF-PQ from FAISS's index factory (`descr`, e.g. "IVF1024,PQ96"): the
-/// coarse cells and product-quantized codes of the residuals (m bytes a
-/// vector), trained on 65536 evenly spaced rows. Recall@20 against flat per
-/// probe count and time ratios to flat, as `study` prints them. (Re-ranking
-/// the candidates by exact distance, FAISS's RFlat, would keep every full
-/// vector again, so it cannot save memory.)
-fn pq_study(data: &Data, flat: &mut KnnIndex, exact: &[i64], descr: &str, probes: &[usize]) {
+/// IVF-PQ from FAISS's index factory ("IVF{nlist},PQ{m}"): the coarse
+/// cells and product-quantized codes of the residuals (m bytes a vector),
+/// trained on 65536 rows evenly spaced as the plugin samples them. Recall@20
+/// against flat per probe count and time ratios to flat, as `study` prints
+/// them. (Re-ranking the candidates by exact distance, FAISS's RFlat, would
+/// keep every full vector again, so it cannot save memory.)
+fn pq_study(
+    data: &Data,
+    flat: &mut KnnIndex,
+    exact: &[i64],
+    (nlist, m): (usize, usize),
+    probes: &[usize],
+) {
     use faiss::index::autotune::ParameterSpace;
     use faiss::Index;
+    let descr = format!("IVF{nlist},PQ{m}");
     let t = Instant::now();
-    let mut index = faiss::index_factory(data.dz as u32, descr, faiss::MetricType::L2).unwrap();
+    let mut index = faiss::index_factory(data.dz as u32, &descr, faiss::MetricType::L2).unwrap();
     let train = 65_536.min(data.n());
-    let rows: Vec<f32> = (0..train)
-        .flat_map(|i| {
-            let r = i * data.n() / train;
-            data.refs[r * data.dz..(r + 1) * data.dz].to_vec()
-        })
-        .collect();
+    let rows = oodtool_knn::index::training_rows(&data.refs, data.dz, data.n(), train);
     index.train(&rows).unwrap();
     index.add(&data.refs).unwrap();
     let build = t.elapsed().as_secs_f64();
@@ -264,62 +285,46 @@ fn pq_study(data: &Data, flat: &mut KnnIndex, exact: &[i64], descr: &str, probes
     let set = |index: &faiss::index::IndexImpl, np: usize| {
         ps.set_index_parameter(index, "nprobe", np as f64).unwrap();
     };
-    let timed_pq = |index: &mut faiss::index::IndexImpl, q: &[f32]| {
-        let t = Instant::now();
-        index.search(q, K).unwrap();
-        t.elapsed().as_secs_f64()
-    };
     // Codes (m bytes a vector at 8 bits), ids, centroids, codebooks, and
     // the table FAISS precomputes for L2 over residuals (nlist x m x 256
     // floats, built whenever it stays under 2 GB).
-    let m: usize = descr
-        .split(',')
-        .find_map(|p| p.strip_prefix("PQ")?.split('x').next()?.parse().ok())
-        .unwrap_or(0);
-    let nlist: usize = descr
-        .split(',')
-        .find_map(|p| p.strip_prefix("IVF")?.parse().ok())
-        .unwrap_or(0);
     let bytes = data.n() * (m + 8) + nlist * data.dz * 4 + 256 * data.dz * 4 + nlist * m * 256 * 4;
     println!(
         "{descr} (trained on {train} rows): build {build:.2} s, holds {:.0} MB",
         mb(bytes as u64)
     );
+    let recalls: Vec<f64> = probes
+        .iter()
+        .map(|&np| {
+            set(&index, np);
+            let result = index.search(&data.queries, K).unwrap();
+            let labels: Vec<i64> = result
+                .labels
+                .iter()
+                .map(|l| l.get().map_or(-1, |v| v as i64))
+                .collect();
+            recall(exact, &labels)
+        })
+        .collect();
+    let time_pq = |np: usize, q: &[f32]| {
+        set(&index, np);
+        let t = Instant::now();
+        index.search(q, K).unwrap();
+        t.elapsed().as_secs_f64()
+    };
+    let cells = ratio_cells(flat, time_pq, probes, data, false);
     println!("| nprobe | recall@20 | batch 64: IVF-PQ / flat | batch 1024: IVF-PQ / flat |");
     println!("|---|---|---|---|");
-    for &np in probes {
-        set(&index, np);
-        let labels: Vec<i64> = index
-            .search(&data.queries, K)
-            .unwrap()
-            .labels
-            .iter()
-            .map(|l| l.get().map_or(-1, |v| v as i64))
-            .collect();
-        let r = recall(exact, &labels);
-        let mut cells = Vec::new();
-        for batch in [64, QUERIES] {
-            let (mut f, mut p) = (Vec::new(), Vec::new());
-            for round in 0..ROUNDS {
-                let s = round % (QUERIES / batch);
-                let q = &data.queries[s * batch * data.dz..(s + 1) * batch * data.dz];
-                f.push(timed(flat, q));
-                p.push(timed_pq(&mut index, q));
-            }
-            let (lo, hi) = ratio_interval(&p, &f);
-            cells.push(format!("{:.3} [{lo:.3}, {hi:.3}]", median(&p) / median(&f)));
-        }
-        println!("| {np} | {r:.4} | {} | {} |", cells[0], cells[1]);
+    for ((np, r), cell) in probes.iter().zip(&recalls).zip(&cells) {
+        println!("| {np} | {r:.4} |{cell}");
     }
 }
 
 fn wide_study(probes: &[usize]) {
     let wide = mixture(200_000, 1536, 2);
-    study(&wide, &[1024], probes);
-    let mut flat = build(&wide, &config(IndexKind::Flat, 0, 0));
-    let (_, exact) = search(&mut flat.index, &wide.queries);
-    for descr in ["IVF1024,PQ96", "IVF1024,PQ192"] {
-        pq_study(&wide, &mut flat.index, &exact, descr, &probes[..3]);
+    let (mut flat, exact) = study(&wide, &[1024], probes);
+    for nlist_m in [(1024, 96), (1024, 192)] {
+        pq_study(&wide, &mut flat, &exact, nlist_m, &probes[..3]);
     }
 }
 
