@@ -402,6 +402,56 @@ def export_recurrent_bundle(out_dir, *, observe, imagine, imagine_diff, obs_shap
                           name, obs_name)
 
 
+def export_recurrent_gaussian_bundle(out_dir, *, observe, imagine, obs_shape, deter, stoch, du, u_low, u_high,
+                                     name=None, obs_name="obs", obs_dtype="float32"):
+    """Export a recurrent model whose stochastic part is a vector (a Gaussian's mean), deter first.
+
+    - observe(deter_prev, stoch_prev, u_prev, obs) -> (deter, stoch): the posterior step, its mean carried;
+    - imagine(deter, stoch, u) -> (deter_next, stoch_next): the prior step's mean, differentiable, so the JVP
+      graph is taken on it directly.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    with _staged(out_dir) as stage:
+        obs_spec = _obs_spec(obs_shape, obs_dtype)
+        # One batch symbol for every input of a graph: a uint8 observation's spec carries its own.
+        vec = ((lambda n: ("B", n)) if obs_dtype == "float32" else
+               (lambda n: jax.ShapeDtypeStruct((obs_spec.shape[0], n), jnp.float32)))
+        _save(observe, [vec(deter), vec(stoch), vec(du), obs_spec], ["deter_prev", "stoch_prev", "u_prev", obs_name],
+              ["deter", "stoch"], os.path.join(stage, "observe.onnx"))
+        _save(imagine, [("B", deter), ("B", stoch), ("B", du)], ["deter", "stoch", "u"], ["deter_next", "stoch_next"],
+              os.path.join(stage, "imagine.onnx"))
+
+        def jvp(d, s, u, v):
+            (dn, sn), (td, ts) = jax.jvp(lambda uu: imagine(d, s, uu), (u,), (v,))
+            return dn, sn, td, ts
+
+        _save(jvp, [("B", deter), ("B", stoch), ("B", du), ("B", du)], ["deter", "stoch", "u", "v"],
+              ["deter_next", "stoch_next", "jvp_deter", "jvp_stoch"], os.path.join(stage, "jvp.onnx"))
+        parts = {"deter": "deter", "stoch": "stoch"}
+        manifest = {
+            "format": "oodtool-world-model",
+            "schema_version": SCHEMA_VERSION,
+            "name": name or os.path.basename(os.path.normpath(out_dir)),
+            "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": obs_dtype}],
+            "latent": [{"name": "deter", "shape": [deter]}, {"name": "stoch", "shape": [stoch]}],
+            "control": {"dim": du, "low": [float(x) for x in u_low], "high": [float(x) for x in u_high]},
+            "encoder": {"kind": "recurrent", "file": "observe.onnx", "observation_inputs": {obs_name: obs_name},
+                        "state_inputs": {"deter": "deter_prev", "stoch": "stoch_prev"}, "control_input": "u_prev",
+                        "latent_outputs": parts},
+            "dynamics": {"file": "imagine.onnx", "latent_inputs": parts, "control_input": "u",
+                         "latent_outputs": {"deter": "deter_next", "stoch": "stoch_next"}},
+            "jvp": {"file": "jvp.onnx", "latent_inputs": parts, "control_input": "u", "tangent_input": "v",
+                    "latent_outputs": {"deter": "deter_next", "stoch": "stoch_next"},
+                    "tangent_outputs": {"deter": "jvp_deter", "stoch": "jvp_stoch"}},
+        }
+        with open(os.path.join(stage, "bundle.json"), "w") as f:
+            json.dump(manifest, f, indent=2)
+            f.write("\n")
+    return manifest
+
+
 def _recurrent(out_dir, final_dir, observe, imagine, imagine_diff, obs_shape, deter, stoch, du, u_low, u_high, name,
                obs_name):
     import jax

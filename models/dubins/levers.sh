@@ -17,7 +17,7 @@ cd "$(dirname "$0")/../.."
 
 PY=${PY:-deps/pyenv/bin/python}
 OUT=${DUBINS_OUT:-target/dubins}
-STEPS=${STEPS:-12000}
+STEPS=${STEPS:-12000}  # the Markov levers; RSSM_STEPS for the rssm ones
 SEED=${SEED:-0}
 
 lever_args() {
@@ -57,6 +57,15 @@ lever_args() {
     det_long) echo "--steps 24000" ;;
     det_g0.15_long) echo "--lam 10 --support zu --u-scale 4 --g 0.15 --steps 24000" ;;
     det_g0.5_long) echo "--lam 10 --support zu --u-scale 4 --g 0.5 --steps 24000" ;;
+    # A recurrent latent (rssm.py, train_rssm.py; 4000 steps of 4 whole
+    # episodes): h takes the control directly, as DreamerV3's does, so the
+    # successor can carry it without mispredicting the image. Its own vanilla
+    # twin first; the margins from `oodtool sensitivity --detector` on it.
+    rssm) echo "" ;;
+    rssm_g*) echo "--lam 10 --support zu --u-scale 4 --g ${1#rssm_g}" ;;
+    # The hinge on h's part of J_u F alone (the whole of it was met by the
+    # prior mean, at a cost in E_z).
+    rssm_deter_g*) echo "--lam 10 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_g}" ;;
     *) echo "unknown lever '$1'" >&2; return 1 ;;
   esac
 }
@@ -76,9 +85,13 @@ for lever in ${*:-$ALL}; do
     [ "$SEED" = 0 ] && bundle=models/dubins/$lever
     [ "$SEED" = 1 ] && bundle=models/dubins/${lever}_seed1
   fi
+  if [[ $lever == rssm* ]]; then
+    run=(models/dubins/train_rssm.py --steps "${RSSM_STEPS:-4000}")
+  else
+    run=(models/dubins/train.py --probe "$OUT/probe/test.npz" --steps "$STEPS")
+  fi
   # shellcheck disable=SC2086 # $extra is a list of arguments
-  "$PY" models/dubins/train.py --data "$OUT/data" --probe "$OUT/probe/test.npz" --seed "$SEED" --steps "$STEPS" \
-    --ckpt-dir "$OUT/ckpt" --variant "$lever" --export "$bundle" $extra \
-    2>&1 | grep --line-buffered -v "^WARNING\|Warning" | tee "$OUT/logs/${lever}_seed$SEED.log"
+  "$PY" "${run[@]}" --data "$OUT/data" --seed "$SEED" --ckpt-dir "$OUT/ckpt" --variant "$lever" \
+    --export "$bundle" $extra 2>&1 | grep --line-buffered -v "^WARNING\|Warning" | tee "$OUT/logs/${lever}_seed$SEED.log"
 done
 echo "== levers done in $(( $(date +%s) - t0 ))s"

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use oodtool::filter::{FitSpec, PluginSearch};
 use oodtool::world_model::bundle::ObsData;
 use oodtool::world_model::Bundle;
@@ -38,14 +38,10 @@ impl Latents {
 
 /// Encodes every step of the episodes and predicts its successor with the
 /// bundle's dynamics: the detector scores predicted successors, so it must
-/// learn from the model's own predictions, not from the next frames.
+/// learn from the model's own predictions, not from the next frames. A
+/// Markov encoder takes an episode in one batch; a recurrent one steps
+/// through it from a zero state, as the filter's observer does in the loop.
 pub fn encode(bundle: &mut Bundle, renderer: &Renderer, episodes: &[Episode]) -> Result<Latents> {
-    if bundle.is_recurrent() {
-        bail!(
-            "{} has a recurrent encoder; this example encodes each episode in one batch, which needs a Markov encoder",
-            bundle.dir.display()
-        );
-    }
     let mut out = Latents::default();
     let frame_len = renderer.frame_len();
     for episode in episodes {
@@ -61,7 +57,11 @@ pub fn encode(bundle: &mut Bundle, renderer: &Renderer, episodes: &[Episode]) ->
             renderer.render_into(state, frame);
         }
         let u: Vec<f32> = episode.controls.iter().map(|&u| u as f32).collect();
-        let z = bundle.encode(n, &[ObsData::U8(&frames)], None)?;
+        let z = if bundle.is_recurrent() {
+            filter_episode(bundle, &frames, frame_len, &u)?
+        } else {
+            bundle.encode(n, &[ObsData::U8(&frames)], None)?
+        };
         let z_pred = bundle.predict(n, &z, &u)?;
         out.n += n;
         out.z.extend(z);
@@ -69,6 +69,26 @@ pub fn encode(bundle: &mut Bundle, renderer: &Renderer, episodes: &[Episode]) ->
         out.z_pred.extend(z_pred);
     }
     Ok(out)
+}
+
+/// A recurrent encoder's latents for the frames of one episode, each step
+/// fed the previous latent and control (zero at the first step).
+fn filter_episode(
+    bundle: &mut Bundle,
+    frames: &[u8],
+    frame_len: usize,
+    u: &[f32],
+) -> Result<Vec<f32>> {
+    let (dz, du) = (bundle.dz(), bundle.du());
+    let mut z = Vec::with_capacity(u.len() / du * dz);
+    let mut z_prev = vec![0.0f32; dz];
+    let mut u_prev = vec![0.0f32; du];
+    for (frame, u_t) in frames.chunks_exact(frame_len).zip(u.chunks_exact(du)) {
+        z_prev = bundle.encode(1, &[ObsData::U8(frame)], Some((&z_prev, &u_prev)))?;
+        u_prev.copy_from_slice(u_t);
+        z.extend_from_slice(&z_prev);
+    }
+    Ok(z)
 }
 
 /// Generates `episodes` demonstrations and encodes them with `bundle`: the

@@ -67,16 +67,28 @@ fn seed_suffix(model: &str) -> Option<(&str, &str)> {
         .filter(|(_, seed)| !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()))
 }
 
+/// Model families with a vanilla model of their own, named as the family
+/// (`rssm_seed<S>`): the recurrent models of `models/dubins/train_rssm.py`.
+const FAMILIES: &[&str] = &["rssm"];
+
 /// The vanilla models a model may be compared with, in order of
 /// preference: `vanilla` for seed 0's names, `vanilla_seed<S>` for
 /// `<variant>_seed<S>`, and for `_seed0` names also `vanilla` (the
-/// committed seed-0 model carries no suffix).
+/// committed seed-0 model carries no suffix); a model of a family in
+/// `FAMILIES` (`rssm_g0.5_seed1`) is compared with its family's vanilla
+/// model of the same seed first.
 fn twins(model: &str) -> Vec<String> {
-    match seed_suffix(model) {
-        None => vec!["vanilla".into()],
-        Some((_, "0")) => vec!["vanilla_seed0".into(), "vanilla".into()],
-        Some((_, seed)) => vec![format!("vanilla_seed{seed}")],
-    }
+    let plain = |base: &str| match seed_suffix(model) {
+        None => vec![base.to_owned()],
+        Some((_, "0")) => vec![format!("{base}_seed0"), base.to_owned()],
+        Some((_, seed)) => vec![format!("{base}_seed{seed}")],
+    };
+    let family = FAMILIES
+        .iter()
+        .find(|f| variant(model).starts_with(&format!("{f}_")));
+    let mut out = family.map(|f| plain(f)).unwrap_or_default();
+    out.extend(plain("vanilla"));
+    out
 }
 
 /// The variant without its seed suffix (the paper's rows are by variant).
@@ -518,6 +530,8 @@ mod tests {
         assert_eq!(twins("regularized_seed12"), ["vanilla_seed12"]);
         assert_eq!(twins("det_g0.5_seed0"), ["vanilla_seed0", "vanilla"]);
         assert_eq!(twins("odd_seedx"), ["vanilla"]);
+        assert_eq!(twins("rssm_g0.5_seed1"), ["rssm_seed1", "vanilla_seed1"]);
+        assert_eq!(twins("rssm_seed1"), ["vanilla_seed1"]);
         assert_eq!(variant("regularized_seed1"), "regularized");
         assert_eq!(variant("lam10_zu4"), "lam10_zu4");
     }

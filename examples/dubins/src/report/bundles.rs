@@ -50,9 +50,21 @@ pub(super) fn check_label(label: &str) -> Result<()> {
     }
 }
 
+/// Whether a manifest declares a recurrent encoder. The report's figures
+/// embed single frames (the true response, the Jacobian maps), which only a
+/// Markov encoder can; `models/dubins/README.md` has the recurrent models'
+/// figures. An unreadable manifest is left to the report to name.
+fn is_recurrent(manifest: &Path) -> bool {
+    fs::read_to_string(manifest)
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .is_some_and(|m| m["encoder"]["kind"] == "recurrent")
+}
+
 /// The bundles at the standard places under `root`: every
 /// `models/dubins/<name>/bundle.json` (seed 0; `vanilla` and `regularized`
-/// first) and every `target/dubins/bundles/<name>/bundle.json`.
+/// first) and every `target/dubins/bundles/<name>/bundle.json`, except
+/// those with a recurrent encoder.
 pub fn discover_bundles(root: &Path) -> Vec<BundleSpec> {
     let mut found = Vec::new();
     for base in [COMMITTED_BUNDLES, SEED_BUNDLES] {
@@ -61,7 +73,7 @@ pub fn discover_bundles(root: &Path) -> Vec<BundleSpec> {
         };
         let mut dirs: Vec<PathBuf> = entries
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join("bundle.json").is_file())
+            .filter(|p| p.join("bundle.json").is_file() && !is_recurrent(&p.join("bundle.json")))
             .collect();
         dirs.sort_by_key(|p| {
             let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
@@ -157,6 +169,7 @@ mod tests {
             "models/dubins/runs",
             "target/dubins/bundles/vanilla_seed1",
             "target/dubins/bundles/notabundle",
+            "target/dubins/bundles/rssm_seed0",
         ] {
             fs::create_dir_all(d.path().join(p)).unwrap();
         }
@@ -167,6 +180,12 @@ mod tests {
         ] {
             fs::write(d.path().join(p).join("bundle.json"), "{}").unwrap();
         }
+        fs::write(
+            d.path()
+                .join("target/dubins/bundles/rssm_seed0/bundle.json"),
+            r#"{"encoder": {"kind": "recurrent"}}"#,
+        )
+        .unwrap();
         let labels: Vec<String> = discover_bundles(d.path())
             .into_iter()
             .map(|b| b.label)
