@@ -66,6 +66,7 @@ lever_args() {
     # The hinge on h's part of J_u F alone (the whole of it was met by the
     # prior mean, at a cost in E_z).
     rssm_deter_g*) echo "--lam 10 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_g}" ;;
+    rssm_deter_lam30_g*) echo "--lam 30 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_lam30_g}" ;;
     rssm_deter_lam100_g*) echo "--lam 100 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_lam100_g}" ;;
     *) echo "unknown lever '$1'" >&2; return 1 ;;
   esac
