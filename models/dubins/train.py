@@ -141,7 +141,55 @@ def warmup_margins(args, tr, train, probe, sched, u_train):
     return out
 
 
-class Trainer:
+class StepLog:
+    """The training log: per-step metrics averaged over the last `every` steps, with the time per step."""
+
+    def __init__(self, every, steps, t_start):
+        self.every, self.steps, self.t_start = every, steps, t_start
+        self.window, self.t_window, self.n = {}, time.time(), 0
+
+    def add(self, step, metrics):
+        for k, v in metrics.items():
+            self.window[k] = self.window.get(k, 0.0) + v
+        self.n += 1
+        if (step + 1) % self.every == 0 or step + 1 == self.steps:
+            vals = {k: float(v) / self.n for k, v in self.window.items()}
+            ms = (time.time() - self.t_window) / self.n * 1000
+            print(f"  step {step + 1:6d}  " + "  ".join(f"{k} {v:.4g}" for k, v in vals.items())
+                  + f"  {ms:.0f} ms/step  {time.time() - self.t_start:.0f}s", flush=True)
+            self.window, self.t_window, self.n = {}, time.time(), 0
+
+
+class WarmupCheckpoint:
+    """The warm-up checkpoint of a trainer with `args`, `params`, `opt_state`, `lcfg` and `anneal_steps`:
+    everything that shapes steps [0, warmup) is in its fingerprint, the model's part from `fingerprint_model`."""
+    CKPT_PREFIX = "warmup"
+
+    def fingerprint(self, warmup):
+        a = self.args
+        keys = {"lcfg": {k: v for k, v in dataclasses.asdict(self.lcfg).items() if k != "g"},
+                "seed": a.seed, "steps_before": warmup, "lr": a.lr, "anneal_steps": self.anneal_steps,
+                "train_sha256": sha256_file(os.path.join(a.data, "train.npz")),
+                "backend": jax.default_backend(), "jax": jax.__version__, **self.fingerprint_model()}
+        return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
+
+    def ckpt_path(self, warmup):
+        return os.path.join(self.args.ckpt_dir,
+                            f"{self.CKPT_PREFIX}_seed{self.args.seed}_{self.fingerprint(warmup)}.msgpack")
+
+    def save(self, path):
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path + ".tmp", "wb") as f:
+            f.write(serialization.to_bytes({"params": self.params, "opt_state": self.opt_state}))
+        os.replace(path + ".tmp", path)
+
+    def load(self, path):
+        with open(path, "rb") as f:
+            state = serialization.from_bytes({"params": self.params, "opt_state": self.opt_state}, f.read())
+        self.params, self.opt_state = state["params"], state["opt_state"]
+
+
+class Trainer(WarmupCheckpoint):
     def __init__(self, args, train):
         self.args = args
         self.mcfg = ModelConfig(dz=args.dz, depth=args.depth, hidden=args.hidden, dyn_hidden=args.dyn_hidden,
@@ -178,30 +226,8 @@ class Trainer:
         return Fns(encode_fn(self.model, self.params), dynamics_fn(self.model, self.params),
                    decode_fn(self.model, self.params))
 
-    # The warm-up checkpoint: everything that shapes steps [0, warmup) is in the fingerprint.
-    def fingerprint(self, warmup):
-        a = self.args
-        keys = {"mcfg": dataclasses.asdict(self.mcfg), "lcfg": {k: v for k, v in dataclasses.asdict(self.lcfg).items()
-                                                               if k != "g"},
-                "seed": a.seed, "steps_before": warmup, "batch": a.batch, "lr": a.lr,
-                "anneal_steps": self.anneal_steps,
-                "train_sha256": sha256_file(os.path.join(a.data, "train.npz")),
-                "backend": jax.default_backend(), "jax": jax.__version__}
-        return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
-
-    def ckpt_path(self, warmup):
-        return os.path.join(self.args.ckpt_dir, f"warmup_seed{self.args.seed}_{self.fingerprint(warmup)}.msgpack")
-
-    def save(self, path):
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        with open(path + ".tmp", "wb") as f:
-            f.write(serialization.to_bytes({"params": self.params, "opt_state": self.opt_state}))
-        os.replace(path + ".tmp", path)
-
-    def load(self, path):
-        with open(path, "rb") as f:
-            state = serialization.from_bytes({"params": self.params, "opt_state": self.opt_state}, f.read())
-        self.params, self.opt_state = state["params"], state["opt_state"]
+    def fingerprint_model(self):
+        return {"mcfg": dataclasses.asdict(self.mcfg), "batch": self.args.batch}
 
 
 def main(argv=None):
@@ -233,7 +259,7 @@ def main(argv=None):
         print(f"  resumed from the warm-up checkpoint {ckpt} (step {warmup})", flush=True)
 
     t_train = time.time()
-    window, t_window, n_window = {}, time.time(), 0
+    log = StepLog(args.log_every, args.steps, t_start)
     for step in range(start, args.steps):
         reg = args.lam > 0 and sched.active(step)
         if reg and sched.due(step):
@@ -264,15 +290,7 @@ def main(argv=None):
         else:
             tr.params, tr.opt_state, m = tr.step_plain(tr.params, tr.opt_state, batch, np.zeros(args.batch, np.float32),
                                                        key, jnp.float32(0.0), jnp.float32(0.0), anneal)
-        for k, v in m.items():
-            window[k] = window.get(k, 0.0) + v
-        n_window += 1
-        if (step + 1) % args.log_every == 0 or step + 1 == args.steps:
-            vals = {k: float(v) / n_window for k, v in window.items()}
-            ms = (time.time() - t_window) / n_window * 1000
-            print(f"  step {step + 1:6d}  " + "  ".join(f"{k} {v:.4g}" for k, v in vals.items())
-                  + f"  {ms:.0f} ms/step  {time.time() - t_start:.0f}s", flush=True)
-            window, t_window, n_window = {}, time.time(), 0
+        log.add(step, m)
     jax.block_until_ready(tr.params)
     train_seconds = time.time() - t_train
     steps_run = args.steps - start

@@ -23,7 +23,6 @@ test transitions; the h parts agree by construction), reconstruction,
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import os
 import sys
@@ -37,14 +36,13 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
-from flax import serialization  # noqa: E402
 
 import sensitivity_reg as sr  # noqa: E402
 from data import Split  # noqa: E402
 from evaluate import _near_far  # noqa: E402
 from model import LossConfig  # noqa: E402
 from rssm import Episodes, Rssm, RssmConfig, filter_fn, flat_dynamics, init_params, seq_losses  # noqa: E402
-from train import sha256_file  # noqa: E402
+from train import StepLog, WarmupCheckpoint  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -87,7 +85,9 @@ def parse_args(argv=None):
     return args
 
 
-class Trainer:
+class Trainer(WarmupCheckpoint):
+    CKPT_PREFIX = "rssm_warmup"
+
     def __init__(self, args, train):
         self.args = args
         self.cfg = RssmConfig(deter=args.deter, stoch=args.stoch, embed=args.embed)
@@ -128,28 +128,9 @@ class Trainer:
             z_next[tr[at]] = np.concatenate([zz[:, 1:], zz[:, :1]], 1)[at]  # step t + 1 of the same episode
         return z, z_next
 
-    def fingerprint(self, warmup):
+    def fingerprint_model(self):
         a = self.args
-        keys = {"cfg": dataclasses.asdict(self.cfg), "lcfg": {k: v for k, v in dataclasses.asdict(self.lcfg).items()
-                                                             if k != "g"},
-                "seed": a.seed, "steps_before": warmup, "episodes": a.episodes, "length": a.length, "lr": a.lr,
-                "anneal_steps": self.anneal_steps, "train_sha256": sha256_file(os.path.join(a.data, "train.npz")),
-                "backend": jax.default_backend(), "jax": jax.__version__}
-        return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
-
-    def ckpt_path(self, warmup):
-        return os.path.join(self.args.ckpt_dir, f"rssm_warmup_seed{self.args.seed}_{self.fingerprint(warmup)}.msgpack")
-
-    def save(self, path):
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        with open(path + ".tmp", "wb") as f:
-            f.write(serialization.to_bytes({"params": self.params, "opt_state": self.opt_state}))
-        os.replace(path + ".tmp", path)
-
-    def load(self, path):
-        with open(path, "rb") as f:
-            state = serialization.from_bytes({"params": self.params, "opt_state": self.opt_state}, f.read())
-        self.params, self.opt_state = state["params"], state["opt_state"]
+        return {"cfg": dataclasses.asdict(self.cfg), "episodes": a.episodes, "length": a.length}
 
 
 def evaluate(tr, train_eps, test_eps, g):
@@ -239,7 +220,7 @@ def main(argv=None):
         start = warmup
         print(f"  resumed from the warm-up checkpoint {ckpt} (step {warmup})", flush=True)
     t_train = time.time()
-    window, t_window, n_window = {}, time.time(), 0
+    log = StepLog(args.log_every, args.steps, t_start)
     for step in range(start, args.steps):
         if step == warmup and ckpt and not os.path.exists(ckpt):
             tr.save(ckpt)
@@ -264,15 +245,7 @@ def main(argv=None):
             tr.params, tr.opt_state, m = tr.step_plain(tr.params, tr.opt_state, batch,
                                                        np.zeros(tr_idx.shape, np.float32), key, jnp.float32(0.0),
                                                        jnp.float32(0.0), anneal)
-        for k, v in m.items():
-            window[k] = window.get(k, 0.0) + v
-        n_window += 1
-        if (step + 1) % args.log_every == 0 or step + 1 == args.steps:
-            vals = {k: float(v) / n_window for k, v in window.items()}
-            ms = (time.time() - t_window) / n_window * 1000
-            print(f"  step {step + 1:6d}  " + "  ".join(f"{k} {v:.4g}" for k, v in vals.items())
-                  + f"  {ms:.0f} ms/step  {time.time() - t_start:.0f}s", flush=True)
-            window, t_window, n_window = {}, time.time(), 0
+        log.add(step, m)
     jax.block_until_ready(tr.params)
     train_seconds = time.time() - t_train
 
