@@ -239,29 +239,55 @@ def _markov(out_dir, final_dir, encoder, dynamics, obs_shape, dz, du, u_low, u_h
                                   gaussian_prior=prior_std is not None, jvp=True)
 
 
-def _write_markov_manifest(out_dir, final_dir, name, obs_name, obs_shape, obs_dtype, dz, du, u_low, u_high,
-                           gaussian_prior, jvp):
-    manifest = {
+def _manifest(final_dir, name, obs_name, obs_shape, obs_dtype, latent, du, u_low, u_high, **graphs):
+    """A bundle manifest: the fields every kind shares, then `latent` and the graphs in the order given."""
+    return {
         "format": "oodtool-world-model",
         "schema_version": SCHEMA_VERSION,
         "name": name or os.path.basename(os.path.normpath(final_dir)),
         "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": obs_dtype}],
-        "latent": [{"name": "z", "shape": [dz]}],
+        "latent": latent,
         "control": {"dim": du, "low": [float(x) for x in u_low], "high": [float(x) for x in u_high]},
-        "encoder": {
+        **graphs,
+    }
+
+
+def _write_manifest(out_dir, manifest):
+    with open(os.path.join(out_dir, "bundle.json"), "w") as f:
+        json.dump(manifest, f, indent=2)
+        f.write("\n")
+    return manifest
+
+
+def _jvp_of_two(fn):
+    """(deter, stoch, u, v) -> fn's two outputs and their derivatives along v in u, the recurrent JVP graph."""
+    import jax
+
+    def jvp(d, s, u, v):
+        (a, b), (ta, tb) = jax.jvp(lambda uu: fn(d, s, uu), (u,), (v,))
+        return a, b, ta, tb
+
+    return jvp
+
+
+def _write_markov_manifest(out_dir, final_dir, name, obs_name, obs_shape, obs_dtype, dz, du, u_low, u_high,
+                           gaussian_prior, jvp):
+    manifest = _manifest(
+        final_dir, name, obs_name, obs_shape, obs_dtype, [{"name": "z", "shape": [dz]}], du, u_low, u_high,
+        encoder={
             "kind": "markov",
             "file": "encoder.onnx",
             "observation_inputs": {obs_name: obs_name},
             "latent_outputs": {"z": "z"},
         },
-        "dynamics": {
+        dynamics={
             "file": "dynamics.onnx",
             "latent_inputs": {"z": "z"},
             "control_input": "u",
             "latent_outputs": {"z": "z_pred"},
             **({"prior": {"z": {"kind": "gaussian", "mean": "z_pred", "std": "z_std"}}} if gaussian_prior else {}),
         },
-    }
+    )
     if jvp:
         manifest["jvp"] = {
             "file": "jvp.onnx",
@@ -271,10 +297,7 @@ def _write_markov_manifest(out_dir, final_dir, name, obs_name, obs_shape, obs_dt
             "latent_outputs": {"z": "z_pred"},
             "tangent_outputs": {"z": "jvp"},
         }
-    with open(os.path.join(out_dir, "bundle.json"), "w") as f:
-        json.dump(manifest, f, indent=2)
-        f.write("\n")
-    return manifest
+    return _write_manifest(out_dir, manifest)
 
 
 def export_torch_markov_bundle(out_dir, *, encoder, dynamics, obs_shape, dz, du, u_low, u_high, name=None,
@@ -422,61 +445,37 @@ def export_recurrent_gaussian_bundle(out_dir, *, observe, imagine, obs_shape, de
               ["deter", "stoch"], os.path.join(stage, "observe.onnx"))
         _save(imagine, [("B", deter), ("B", stoch), ("B", du)], ["deter", "stoch", "u"], ["deter_next", "stoch_next"],
               os.path.join(stage, "imagine.onnx"))
-
-        def jvp(d, s, u, v):
-            (dn, sn), (td, ts) = jax.jvp(lambda uu: imagine(d, s, uu), (u,), (v,))
-            return dn, sn, td, ts
-
-        _save(jvp, [("B", deter), ("B", stoch), ("B", du), ("B", du)], ["deter", "stoch", "u", "v"],
+        _save(_jvp_of_two(imagine), [("B", deter), ("B", stoch), ("B", du), ("B", du)], ["deter", "stoch", "u", "v"],
               ["deter_next", "stoch_next", "jvp_deter", "jvp_stoch"], os.path.join(stage, "jvp.onnx"))
         parts = {"deter": "deter", "stoch": "stoch"}
-        manifest = {
-            "format": "oodtool-world-model",
-            "schema_version": SCHEMA_VERSION,
-            "name": name or os.path.basename(os.path.normpath(out_dir)),
-            "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": obs_dtype}],
-            "latent": [{"name": "deter", "shape": [deter]}, {"name": "stoch", "shape": [stoch]}],
-            "control": {"dim": du, "low": [float(x) for x in u_low], "high": [float(x) for x in u_high]},
-            "encoder": {"kind": "recurrent", "file": "observe.onnx", "observation_inputs": {obs_name: obs_name},
-                        "state_inputs": {"deter": "deter_prev", "stoch": "stoch_prev"}, "control_input": "u_prev",
-                        "latent_outputs": parts},
-            "dynamics": {"file": "imagine.onnx", "latent_inputs": parts, "control_input": "u",
-                         "latent_outputs": {"deter": "deter_next", "stoch": "stoch_next"}},
-            "jvp": {"file": "jvp.onnx", "latent_inputs": parts, "control_input": "u", "tangent_input": "v",
-                    "latent_outputs": {"deter": "deter_next", "stoch": "stoch_next"},
-                    "tangent_outputs": {"deter": "jvp_deter", "stoch": "jvp_stoch"}},
-        }
-        with open(os.path.join(stage, "bundle.json"), "w") as f:
-            json.dump(manifest, f, indent=2)
-            f.write("\n")
-    return manifest
+        nexts = {"deter": "deter_next", "stoch": "stoch_next"}
+        manifest = _manifest(
+            out_dir, name, obs_name, obs_shape, obs_dtype,
+            [{"name": "deter", "shape": [deter]}, {"name": "stoch", "shape": [stoch]}], du, u_low, u_high,
+            encoder={"kind": "recurrent", "file": "observe.onnx", "observation_inputs": {obs_name: obs_name},
+                     "state_inputs": {"deter": "deter_prev", "stoch": "stoch_prev"}, "control_input": "u_prev",
+                     "latent_outputs": parts},
+            dynamics={"file": "imagine.onnx", "latent_inputs": parts, "control_input": "u", "latent_outputs": nexts},
+            jvp={"file": "jvp.onnx", "latent_inputs": parts, "control_input": "u", "tangent_input": "v",
+                 "latent_outputs": nexts, "tangent_outputs": {"deter": "jvp_deter", "stoch": "jvp_stoch"}})
+        return _write_manifest(stage, manifest)
 
 
 def _recurrent(out_dir, final_dir, observe, imagine, imagine_diff, obs_shape, deter, stoch, du, u_low, u_high, name,
                obs_name):
-    import jax
-
     g, c = stoch
     obs_spec = ("B",) + tuple(obs_shape)
     _save(observe, [("B", deter), ("B", g, c), ("B", du), obs_spec], ["deter_prev", "stoch_prev", "u_prev", obs_name],
           ["deter", "stoch_mode", "stoch_probs"], os.path.join(out_dir, "observe.onnx"))
     _save(imagine, [("B", deter), ("B", g, c), ("B", du)], ["deter", "stoch", "u"],
           ["deter_next", "stoch_mode_next", "stoch_probs_next"], os.path.join(out_dir, "imagine.onnx"))
-
-    def jvp(d, s, u, v):
-        (dn, pn), (td, tp) = jax.jvp(lambda uu: imagine_diff(d, s, uu), (u,), (v,))
-        return dn, pn, td, tp
-
-    _save(jvp, [("B", deter), ("B", g, c), ("B", du), ("B", du)], ["deter", "stoch", "u", "v"],
+    _save(_jvp_of_two(imagine_diff), [("B", deter), ("B", g, c), ("B", du), ("B", du)], ["deter", "stoch", "u", "v"],
           ["deter_next", "stoch_probs_next", "jvp_deter", "jvp_stoch_probs"], os.path.join(out_dir, "jvp.onnx"))
-    manifest = {
-        "format": "oodtool-world-model",
-        "schema_version": SCHEMA_VERSION,
-        "name": name or os.path.basename(os.path.normpath(final_dir)),
-        "observations": [{"name": obs_name, "shape": list(obs_shape), "dtype": "float32"}],
-        "latent": [{"name": "deter", "shape": [deter]}, {"name": "stoch", "shape": [g, c], "kind": "categorical"}],
-        "control": {"dim": du, "low": [float(x) for x in u_low], "high": [float(x) for x in u_high]},
-        "encoder": {
+    manifest = _manifest(
+        final_dir, name, obs_name, obs_shape, "float32",
+        [{"name": "deter", "shape": [deter]}, {"name": "stoch", "shape": [g, c], "kind": "categorical"}], du, u_low,
+        u_high,
+        encoder={
             "kind": "recurrent",
             "file": "observe.onnx",
             "observation_inputs": {obs_name: obs_name},
@@ -484,14 +483,14 @@ def _recurrent(out_dir, final_dir, observe, imagine, imagine_diff, obs_shape, de
             "control_input": "u_prev",
             "latent_outputs": {"deter": "deter", "stoch": "stoch_mode"},
         },
-        "dynamics": {
+        dynamics={
             "file": "imagine.onnx",
             "latent_inputs": {"deter": "deter", "stoch": "stoch"},
             "control_input": "u",
             "latent_outputs": {"deter": "deter_next", "stoch": "stoch_mode_next"},
             "prior": {"stoch": {"kind": "categorical", "probs": "stoch_probs_next"}},
         },
-        "jvp": {
+        jvp={
             "file": "jvp.onnx",
             "latent_inputs": {"deter": "deter", "stoch": "stoch"},
             "control_input": "u",
@@ -499,8 +498,5 @@ def _recurrent(out_dir, final_dir, observe, imagine, imagine_diff, obs_shape, de
             "latent_outputs": {"deter": "deter_next", "stoch": "stoch_probs_next"},
             "tangent_outputs": {"deter": "jvp_deter", "stoch": "jvp_stoch_probs"},
         },
-    }
-    with open(os.path.join(out_dir, "bundle.json"), "w") as f:
-        json.dump(manifest, f, indent=2)
-        f.write("\n")
-    return manifest
+    )
+    return _write_manifest(out_dir, manifest)

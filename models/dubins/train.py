@@ -141,6 +141,18 @@ def warmup_margins(args, tr, train, probe, sched, u_train):
     return out
 
 
+def write_run(path, result, tail=""):
+    """Writes a run's JSON and prints its summary line (`tail` adds to it)."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(result, f, indent=1)
+        f.write("\n")
+    jt = result["jac_sqnorm_test"]
+    print(f"[{result['variant']} seed {result['seed']}] done in {result['total_seconds']}s: E_z {result['ez']:.4g}, "
+          f"recon mse {result['recon_mse']:.4g}, ||J||^2 near {jt['near']:.4g} far {jt['far']:.4g}{tail} -> {path}",
+          flush=True)
+
+
 class StepLog:
     """The training log: per-step metrics averaged over the last `every` steps, with the time per step."""
 
@@ -172,6 +184,18 @@ class WarmupCheckpoint:
                 "train_sha256": sha256_file(os.path.join(a.data, "train.npz")),
                 "backend": jax.default_backend(), "jax": jax.__version__, **self.fingerprint_model()}
         return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
+
+    def resume(self, warmup):
+        """(the checkpoint's path or None without --ckpt-dir, the first step to run): from the warm-up
+        checkpoint when it exists."""
+        if not self.args.ckpt_dir:
+            return None, 0
+        ckpt = self.ckpt_path(warmup)
+        if warmup > 0 and os.path.exists(ckpt):
+            self.load(ckpt)
+            print(f"  resumed from the warm-up checkpoint {ckpt} (step {warmup})", flush=True)
+            return ckpt, warmup
+        return ckpt, 0
 
     def ckpt_path(self, warmup):
         return os.path.join(self.args.ckpt_dir,
@@ -251,12 +275,7 @@ def main(argv=None):
                                u_scale=args.u_scale)
     u_train = train.u[train.rows]
     g, g_source, g_reference, refreshes = args.g, ("--g" if args.g is not None else None), None, []
-    start = 0
-    ckpt = tr.ckpt_path(warmup) if args.ckpt_dir else None
-    if ckpt and os.path.exists(ckpt) and warmup > 0:
-        tr.load(ckpt)
-        start = warmup
-        print(f"  resumed from the warm-up checkpoint {ckpt} (step {warmup})", flush=True)
+    ckpt, start = tr.resume(warmup)
 
     t_train = time.time()
     log = StepLog(args.log_every, args.steps, t_start)
@@ -331,14 +350,7 @@ def main(argv=None):
         print(f"  exported {args.export}: onnxruntime vs JAX max abs diff {result['export']['max_abs_diff']}",
               flush=True)
     result["total_seconds"] = round(time.time() - t_start, 1)
-    os.makedirs(os.path.dirname(out_json), exist_ok=True)
-    with open(out_json, "w") as f:
-        json.dump(result, f, indent=1)
-        f.write("\n")
-    jt = result["jac_sqnorm_test"]
-    print(f"[{variant} seed {args.seed}] done in {result['total_seconds']}s: E_z {result['ez']:.4g}, recon mse "
-          f"{result['recon_mse']:.4g}, ||J||^2 near {jt['near']:.4g} far {jt['far']:.4g}, latent var "
-          f"{result['latent_scale']['mean_var']:.3g}, g {g} -> {out_json}", flush=True)
+    write_run(out_json, result, f", latent var {result['latent_scale']['mean_var']:.3g}, g {g}")
     return result
 
 

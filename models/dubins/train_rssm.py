@@ -23,7 +23,6 @@ test transitions; the h parts agree by construction), reconstruction,
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -42,7 +41,7 @@ from data import Split  # noqa: E402
 from evaluate import _near_far  # noqa: E402
 from model import LossConfig  # noqa: E402
 from rssm import Episodes, Rssm, RssmConfig, filter_fn, flat_dynamics, init_params, seq_losses  # noqa: E402
-from train import StepLog, WarmupCheckpoint  # noqa: E402
+from train import StepLog, WarmupCheckpoint, write_run  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -213,12 +212,8 @@ def main(argv=None):
                                u_scale=args.u_scale)
     u_train = train.u[train.rows]
     labels = {"near": train.label("near"), "expert": train.label("expert")}
-    start, refreshes = 0, []
-    ckpt = tr.ckpt_path(warmup) if args.ckpt_dir else None
-    if ckpt and os.path.exists(ckpt) and warmup > 0:
-        tr.load(ckpt)
-        start = warmup
-        print(f"  resumed from the warm-up checkpoint {ckpt} (step {warmup})", flush=True)
+    refreshes = []
+    ckpt, start = tr.resume(warmup)
     t_train = time.time()
     log = StepLog(args.log_every, args.steps, t_start)
     for step in range(start, args.steps):
@@ -264,13 +259,7 @@ def main(argv=None):
         print(f"  exported {args.export}: filter vs JAX max abs diff {result['export']['filter_max_abs_diff']:.3g}",
               flush=True)
     result["total_seconds"] = round(time.time() - t_start, 1)
-    os.makedirs(os.path.dirname(out_json), exist_ok=True)
-    with open(out_json, "w") as f:
-        json.dump(result, f, indent=1)
-        f.write("\n")
-    jt = result["jac_sqnorm_test"]
-    print(f"[{variant} seed {args.seed}] done in {result['total_seconds']}s: E_z {result['ez']:.4g}, recon mse "
-          f"{result['recon_mse']:.4g}, ||J||^2 near {jt['near']:.4g} far {jt['far']:.4g} -> {out_json}", flush=True)
+    write_run(out_json, result)
     return result
 
 

@@ -5,6 +5,9 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use oodtool::world_model::manifest::EncoderKind;
+use oodtool::world_model::Manifest;
+
 use super::error::{ReportError, Result};
 use super::{COMMITTED_BUNDLES, SEED_BUNDLES};
 
@@ -50,15 +53,12 @@ pub(super) fn check_label(label: &str) -> Result<()> {
     }
 }
 
-/// Whether a manifest declares a recurrent encoder. The report's figures
+/// Whether a bundle declares a recurrent encoder. The report's figures
 /// embed single frames (the true response, the Jacobian maps), which only a
 /// Markov encoder can; `models/dubins/README.md` has the recurrent models'
 /// figures. An unreadable manifest is left to the report to name.
-fn is_recurrent(manifest: &Path) -> bool {
-    fs::read_to_string(manifest)
-        .ok()
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .is_some_and(|m| m["encoder"]["kind"] == "recurrent")
+fn is_recurrent(dir: &Path) -> bool {
+    Manifest::read(dir).is_ok_and(|m| m.encoder.kind == EncoderKind::Recurrent)
 }
 
 /// The bundles at the standard places under `root`: every
@@ -73,7 +73,7 @@ pub fn discover_bundles(root: &Path) -> Vec<BundleSpec> {
         };
         let mut dirs: Vec<PathBuf> = entries
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join("bundle.json").is_file() && !is_recurrent(&p.join("bundle.json")))
+            .filter(|p| p.join("bundle.json").is_file() && !is_recurrent(p))
             .collect();
         dirs.sort_by_key(|p| {
             let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
@@ -180,10 +180,11 @@ mod tests {
         ] {
             fs::write(d.path().join(p).join("bundle.json"), "{}").unwrap();
         }
-        fs::write(
+        // A real recurrent manifest: the test fixture's.
+        fs::copy(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/fixtures/rssm/bundle.json"),
             d.path()
                 .join("target/dubins/bundles/rssm_seed0/bundle.json"),
-            r#"{"encoder": {"kind": "recurrent"}}"#,
         )
         .unwrap();
         let labels: Vec<String> = discover_bundles(d.path())
