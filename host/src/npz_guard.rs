@@ -12,74 +12,48 @@ use std::path::Path;
 
 use oodtool_sdk::limits;
 
+use crate::npz_stream::header;
+
+/// Bytes of each entry read for its header.
+const HEAD_BYTES: u64 = 4096;
+
 /// The verdict on each entry's header, by key (the entry name without
 /// `.npy`): `Err` for an entry that declares more than it holds, or that
 /// cannot be read at all.
 pub struct Sizes(HashMap<String, Result<(), String>>);
 
-/// Bytes per element of a NumPy type descriptor such as `<f4` or `|u1`.
-fn element_bytes(descr: &str) -> Option<u64> {
-    let d = descr.trim_matches(|c| c == '<' || c == '>' || c == '|' || c == '=');
-    d.get(1..)?.parse().ok()
-}
-
-/// The value text of `'key': ...` in a NumPy header dict.
-fn field<'h>(header: &'h str, key: &str) -> Option<&'h str> {
-    let at = header.find(&format!("'{key}'"))? + key.len() + 2;
-    let rest = header[at..].trim_start().strip_prefix(':')?.trim_start();
-    if let Some(tuple) = rest.strip_prefix('(') {
-        return tuple.find(')').map(|end| &tuple[..end]);
-    }
-    let quoted = rest.strip_prefix('\'')?;
-    quoted.find('\'').map(|end| &quoted[..end])
-}
-
-/// Checks one entry: its header's shape and dtype against `available`
-/// bytes of data after the header.
+/// Checks one entry: the header at the start of `head` (the entry's first
+/// bytes) against the `entry_size` bytes the entry holds.
 fn check_entry(head: &[u8], entry_size: u64) -> Result<(), String> {
-    if head.len() < 10 || &head[..6] != b"\x93NUMPY" {
+    if !head.starts_with(b"\x93NUMPY") {
         return Ok(()); // not an npy header: ndarray-npy says what is wrong
     }
-    let (header_len, start) = match head[6] {
-        1 => (u64::from(u16::from_le_bytes([head[8], head[9]])), 10u64),
-        _ if head.len() >= 12 => (
-            u64::from(u32::from_le_bytes([head[8], head[9], head[10], head[11]])),
-            12u64,
-        ),
-        _ => return Ok(()),
+    let header = match header::read(&mut &head[..]) {
+        Ok(h) => h,
+        // A header longer than the bytes read is unusual but not wrong.
+        Err(_) if head.len() as u64 == HEAD_BYTES && entry_size > HEAD_BYTES => return Ok(()),
+        Err(e) => return Err(e),
     };
-    // ndarray-npy allocates the header length before it reads the header.
-    if start + header_len > entry_size {
-        return Err(format!(
-            "its header length ({header_len} bytes) reaches past the entry's {entry_size} bytes (truncated or corrupt)"
-        ));
-    }
-    let end = (start + header_len).min(head.len() as u64) as usize;
-    let Ok(header) = std::str::from_utf8(&head[start as usize..end]) else {
-        return Ok(());
+    let shape = header
+        .shape
+        .iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ");
+    let Some(elem) = header::item_size(&header.descr) else {
+        return Ok(()); // not a dtype ndarray-npy reads: it says so
     };
-    let (Some(shape), Some(descr)) = (field(header, "shape"), field(header, "descr")) else {
-        return Ok(());
-    };
-    let Some(elem) = element_bytes(descr) else {
-        return Ok(());
-    };
-    let mut count: u64 = 1;
-    for dim in shape.split(',').map(str::trim).filter(|d| !d.is_empty()) {
-        let d: u64 = dim.parse().map_err(|_| {
-            format!("its header declares the shape ({shape}), which is not a shape")
-        })?;
-        count = count.checked_mul(d).ok_or_else(|| {
-            format!("its header declares the shape ({shape}), whose size overflows")
-        })?;
-    }
-    let needed = count
-        .checked_mul(elem)
-        .ok_or_else(|| format!("its header declares the shape ({shape}), whose size overflows"))?;
-    let available = entry_size.saturating_sub(start + header_len);
+    let overflow = || format!("its header declares the shape ({shape}), whose size overflows");
+    let needed = header
+        .shape
+        .iter()
+        .try_fold(elem, |n, &d| n.checked_mul(d))
+        .ok_or_else(overflow)?;
+    let available = entry_size.saturating_sub(header.len);
     if needed > available {
         return Err(format!(
-            "its header declares the shape ({shape}) of {descr}, {needed} bytes, but the entry holds {available} (truncated or corrupt)"
+            "its header declares the shape ({shape}) of {}, {needed} bytes, but the entry holds {available} (truncated or corrupt)",
+            header.descr
         ));
     }
     limits::allocation(
@@ -109,7 +83,7 @@ impl Sizes {
             };
             let size = entry.size();
             let mut head = Vec::with_capacity(4096);
-            let checked = match entry.take(4096).read_to_end(&mut head) {
+            let checked = match entry.take(HEAD_BYTES).read_to_end(&mut head) {
                 Ok(_) => check_entry(&head, size),
                 // A small entry is read whole, so its checksum is checked.
                 Err(e) => Err(format!("the entry cannot be read: {e}")),
@@ -160,8 +134,11 @@ mod tests {
         v2[6] = 2;
         assert!(check_entry(&v2, v2.len() as u64)
             .unwrap_err()
-            .contains("header length"));
-        assert_eq!(element_bytes("|u1"), Some(1));
-        assert_eq!(element_bytes("<f8"), Some(8));
+            .contains("corrupt"));
+        // Unicode strings hold four bytes a character.
+        let text = npy("3", "<U10", 40);
+        assert!(check_entry(&text, text.len() as u64)
+            .unwrap_err()
+            .contains("120 bytes"));
     }
 }

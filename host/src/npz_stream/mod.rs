@@ -11,7 +11,7 @@
 //!
 //! The rest of oodtool reads small files whole through [`crate::npz`].
 
-mod header;
+pub(crate) mod header;
 mod read;
 mod write;
 
