@@ -19,6 +19,7 @@ PY=${PY:-deps/pyenv/bin/python}
 OUT=${DUBINS_OUT:-target/dubins}
 STEPS=${STEPS:-12000}  # the Markov levers; RSSM_STEPS for the rssm ones
 SEED=${SEED:-0}
+RSSM_LONG="--steps 6000 --warmup-frac 0.33333 --anneal-frac 0.26667 --refresh-frac 0.033333 --lr-decay cosine"
 
 lever_args() {
   case "$1" in
@@ -68,6 +69,12 @@ lever_args() {
     rssm_deter_g*) echo "--lam 10 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_g}" ;;
     rssm_deter_lam30_g*) echo "--lam 30 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_lam30_g}" ;;
     rssm_deter_lam100_g*) echo "--lam 100 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_deter_lam100_g}" ;;
+    # Training longer: 6000 steps, 4000 of them after the same warm-up (2000
+    # steps, the KL ramp over 1600, a refresh every 200: the 4000-step runs'
+    # checkpoint), with the learning rate falling along a cosine to 0.1x
+    # after it. The twin first, then the hinge on h at lambda 30.
+    rssm_long) echo "$RSSM_LONG" ;;
+    rssm_long_deter_lam30_g*) echo "$RSSM_LONG --lam 30 --support zu --u-scale 4 --reg-part deter --g ${1#rssm_long_deter_lam30_g}" ;;
     *) echo "unknown lever '$1'" >&2; return 1 ;;
   esac
 }

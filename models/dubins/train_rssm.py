@@ -23,6 +23,7 @@ test transitions; the h parts agree by construction), reconstruction,
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -55,6 +56,11 @@ def parse_args(argv=None):
     a("--length", type=int, default=64, help="sequence length episodes are padded to (at least the longest; "
                                            "`dubins generate` episodes have at most 64 steps)")
     a("--lr", type=float, default=1e-3)
+    a("--lr-decay", choices=["none", "cosine"], default="none",
+      help="cosine: after the warm-up the learning rate falls along a half cosine to --lr-final of --lr at the "
+           "last step, so that the model compared at the end is not one noisy step of many (the warm-up, and so "
+           "its checkpoint, are unchanged)")
+    a("--lr-final", type=float, default=0.1, help="the last step's learning rate, as a fraction of --lr")
     a("--deter", type=int, default=32)
     a("--stoch", type=int, default=16)
     a("--embed", type=int, default=64)
@@ -99,12 +105,14 @@ class Trainer(WarmupCheckpoint):
         model = self.model
 
         def make_step(with_reg):
-            def step(params, opt_state, batch, mask, key, g, lam, anneal):
+            def step(params, opt_state, batch, mask, key, g, lam, anneal, lr_scale):
                 lcfg = dataclasses.replace(self.lcfg, g=g)
                 (_, metrics), grads = jax.value_and_grad(
                     lambda p: seq_losses(model, p, batch, mask, lam, key, lcfg, with_reg, anneal, args.reg_part),
                     has_aux=True)(params)
                 updates, opt_state = self.opt.update(grads, opt_state, params)
+                # Adam's step is proportional to its learning rate: scaling the step is the schedule.
+                updates = jax.tree.map(lambda u: u * lr_scale, updates)
                 return optax.apply_updates(params, updates), opt_state, metrics
             return jax.jit(step)
 
@@ -126,6 +134,14 @@ class Trainer(WarmupCheckpoint):
             z[tr[at]] = zz[at]
             z_next[tr[at]] = np.concatenate([zz[:, 1:], zz[:, :1]], 1)[at]  # step t + 1 of the same episode
         return z, z_next
+
+    def lr_scale(self, step, warmup):
+        """The learning rate at `step` as a fraction of --lr."""
+        a = self.args
+        if a.lr_decay == "none" or step < warmup or a.steps - 1 <= warmup:
+            return 1.0
+        done = (step - warmup) / (a.steps - 1 - warmup)
+        return a.lr_final + (1.0 - a.lr_final) * 0.5 * (1.0 + math.cos(math.pi * done))
 
     def fingerprint_model(self):
         a = self.args
@@ -232,14 +248,15 @@ def main(argv=None):
         tr_idx = batch.pop("trans")
         key = jax.random.fold_in(tr.noise_key, step)
         anneal = jnp.float32(min(1.0, step / tr.anneal_steps) if tr.anneal_steps else 1.0)
+        lr_scale = jnp.float32(tr.lr_scale(step, warmup))
         if reg:
             mask = np.where(tr_idx >= 0, sched.batch_mask(np.maximum(tr_idx, 0).reshape(-1)).reshape(tr_idx.shape), 0.0)
             tr.params, tr.opt_state, m = tr.step_reg(tr.params, tr.opt_state, batch, mask.astype(np.float32), key,
-                                                     jnp.float32(args.g), jnp.float32(args.lam), anneal)
+                                                     jnp.float32(args.g), jnp.float32(args.lam), anneal, lr_scale)
         else:
             tr.params, tr.opt_state, m = tr.step_plain(tr.params, tr.opt_state, batch,
                                                        np.zeros(tr_idx.shape, np.float32), key, jnp.float32(0.0),
-                                                       jnp.float32(0.0), anneal)
+                                                       jnp.float32(0.0), anneal, lr_scale)
         log.add(step, m)
     jax.block_until_ready(tr.params)
     train_seconds = time.time() - t_train

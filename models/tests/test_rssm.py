@@ -115,3 +115,19 @@ def test_the_bundle_encodes_as_the_filter_does(tmp_path, model_and_params):
     flat = rssm.flat_dynamics(model, params, CFG)
     _, tangent = jax.jvp(lambda x: flat(jnp.concatenate([h, s], -1), x), (u,), (v,))
     np.testing.assert_allclose(np.concatenate([td, ts], -1), tangent, atol=1e-5)
+
+
+def test_the_learning_rate_decays_only_after_the_warm_up():
+    import types
+
+    from train_rssm import Trainer, parse_args
+
+    args = parse_args(["--data", "d", "--steps", "6000", "--lr-decay", "cosine"])
+    scale = lambda step: Trainer.lr_scale(types.SimpleNamespace(args=args), step, 2000)  # noqa: E731
+    assert [scale(s) for s in (0, 1999, 2000)] == [1.0, 1.0, 1.0]
+    assert scale(5999) == pytest.approx(0.1)
+    assert scale(4000) == pytest.approx(0.55, abs=1e-3)  # the cosine's middle: (1 + 0.1) / 2
+    steps = [scale(s) for s in range(2000, 6000)]
+    assert all(a >= b for a, b in zip(steps, steps[1:]))
+    args.lr_decay = "none"
+    assert scale(5999) == 1.0

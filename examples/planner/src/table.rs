@@ -68,8 +68,9 @@ fn seed_suffix(model: &str) -> Option<(&str, &str)> {
 }
 
 /// Model families with a vanilla model of their own, named as the family
-/// (`rssm_seed<S>`): the recurrent models of `models/dubins/train_rssm.py`.
-const FAMILIES: &[&str] = &["rssm"];
+/// (`rssm_seed<S>`): the recurrent models of `models/dubins/train_rssm.py`,
+/// and those trained longer. The first family a name starts with is its own.
+const FAMILIES: &[&str] = &["rssm_long", "rssm"];
 
 /// The vanilla models a model may be compared with, in order of
 /// preference: `vanilla` for seed 0's names, `vanilla_seed<S>` for
@@ -532,6 +533,10 @@ mod tests {
         assert_eq!(twins("odd_seedx"), ["vanilla"]);
         assert_eq!(twins("rssm_g0.5_seed1"), ["rssm_seed1", "vanilla_seed1"]);
         assert_eq!(twins("rssm_seed1"), ["vanilla_seed1"]);
+        assert_eq!(
+            twins("rssm_long_deter_lam30_g0.64_seed1"),
+            ["rssm_long_seed1", "vanilla_seed1"]
+        );
         assert_eq!(variant("regularized_seed1"), "regularized");
         assert_eq!(variant("lam10_zu4"), "lam10_zu4");
     }
