@@ -80,9 +80,10 @@ lever_args() {
 }
 # Seeds 0 and 1 of these are committed, at models/dubins/<lever>/ and
 # models/dubins/<lever>_seed1/: the support-specific regularized model the
-# safety filter runs on, and its second seed.
-COMMITTED="lam10_zu4"
-ALL="lam10 lam100 lam1000 lam10_beta0.1 lam10_zu4 lam10_g3x lam10_gmedian layernorm layernorm_lam10"
+# safety filter runs on, and the recurrent model a detector can see through
+# (selected on the validation split) with its vanilla twin.
+COMMITTED="lam10_zu4 rssm_long rssm_long_deter_lam30_g0.48"
+ALL="lam10 lam100 lam1000 lam10_beta0.1 lam10_zu4 lam10_g3x lam10_gmedian layernorm layernorm_lam10 rssm_long rssm_long_deter_lam30_g0.48"
 
 t0=$(date +%s)
 mkdir -p "$OUT/logs" "$OUT/bundles"

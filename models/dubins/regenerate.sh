@@ -52,11 +52,12 @@ for seed in $SEEDS; do
 done
 
 # The lever study (models/dubins/levers.sh): every lever on seed 0, and the
-# two settings it singles out (lambda = 10, support ranked in z and in (z, u))
-# on the other seeds, from their warm-up checkpoints.
+# settings it singles out (lambda = 10, support ranked in z and in (z, u);
+# the committed recurrent pair) on the other seeds, from their warm-up
+# checkpoints.
 if [ "${LEVERS:-1}" = 1 ]; then
   for seed in $SEEDS; do
-    levers="lam10 lam10_zu4"
+    levers="lam10 lam10_zu4 rssm_long rssm_long_deter_lam30_g0.48"
     [ "$seed" = 0 ] && levers=
     echo "== the lever study, seed $seed: ${levers:-all} [$(elapsed)]"
     # shellcheck disable=SC2086 # $levers is a list (empty: every lever)

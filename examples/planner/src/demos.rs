@@ -175,3 +175,64 @@ pub fn fit_filter(
         options,
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use oodtool::world_model::encode::encode_observations;
+    use oodtool::world_model::BundleOptions;
+    use oodtool::NoReport;
+    use oodtool_dubins::dataset::split_episodes;
+    use oodtool_dubins::render::RenderConfig;
+    use oodtool_dubins::write_dataset;
+
+    /// The planner encodes its demonstrations step by step in memory; `oodtool
+    /// encode` batches a file's episodes. Both must give the same latents, or a
+    /// filter fitted here would not be the one the CLI calibrates.
+    #[test]
+    fn a_recurrent_bundle_encodes_demonstrations_as_oodtool_encode_does() {
+        let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/dubins/rssm_long");
+        let mut bundle = Bundle::open(&model, BundleOptions::default()).unwrap();
+        assert!(bundle.is_recurrent());
+        let renderer = Renderer::new(RenderConfig::default()).unwrap();
+        let config = GenerateConfig {
+            seed: 3,
+            episodes: 10,
+            render: renderer.config(),
+            ..GenerateConfig::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        write_dataset(dir.path(), &config).unwrap();
+        let drawn = generate_episodes(&config).unwrap().episodes;
+        let train = &split_episodes(drawn.len(), config.seed)[0];
+        let episodes: Vec<Episode> = train.iter().map(|&i| drawn[i].clone()).collect();
+
+        let ours = encode(&mut bundle, &renderer, &episodes).unwrap();
+        let (cli, _) =
+            encode_observations(&mut bundle, &dir.path().join("train.npz"), &NoReport).unwrap();
+        let dz = bundle.dz();
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
+        // A file's transitions leave out each episode's last step, which has
+        // no successor in it.
+        let (mut row, mut k) = (0, 0);
+        for e in &episodes {
+            for t in 0..e.len() {
+                if t + 1 < e.len() {
+                    let (ours_at, cli_at) = (row * dz..(row + 1) * dz, k * dz..(k + 1) * dz);
+                    assert!(
+                        close(&ours.z[ours_at.clone()], &cli.z[cli_at.clone()]),
+                        "z at {row}"
+                    );
+                    assert!(
+                        close(&ours.z_pred[ours_at], &cli.z_pred[cli_at]),
+                        "z_pred at {row}"
+                    );
+                    k += 1;
+                }
+                row += 1;
+            }
+        }
+        assert_eq!((k, row), (cli.rows.len(), ours.n));
+        assert!(k > 100, "{k} transitions");
+    }
+}
