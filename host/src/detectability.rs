@@ -85,7 +85,7 @@ pub fn score_moved(
 ) -> Result<(Vec<f32>, Scored)> {
     let (dz, du) = (bundle.dz(), bundle.du());
     let n = u.len() / du.max(1);
-    let z_pred = crate::world_model::encode::predict_all(bundle, z, u, &NoReport)?;
+    let z_pred = crate::world_model::encode::predict_all(&mut bundle.split().1, z, u, &NoReport)?;
     let t = oodtool_sdk::Transitions::new(n, dz, du, z, u, &z_pred)
         .map_err(|e| Error::Internal(e.message))?;
     let scored = score_all(&mut detector.instance, &t, &nonfinite_rows(&t), report);

@@ -426,42 +426,30 @@ impl Bundle {
         obs: &[ObsData<'_>],
         previous: Option<(&[f32], &[f32])>,
     ) -> Result<Vec<f32>> {
-        let m = &self.manifest;
-        let mut inputs: Vec<(String, ort::session::SessionInputValue<'_>)> = Vec::new();
-        if let (Some((z_prev, u_prev)), Some(c)) = (previous, &m.encoder.control_input) {
-            inputs.extend(split_latent(&m.latent, &m.encoder.state_inputs, n, z_prev)?);
-            inputs.push((c.clone(), tensor(vec![n, m.control.dim], u_prev)?));
-        } else if self.is_recurrent() {
-            return Err(Error::Internal(
-                "a recurrent encoder needs the previous latent and control".into(),
-            ));
-        }
-        for (o, data) in m.observations.iter().zip(obs) {
-            let mut shape = vec![n];
-            shape.extend(&o.shape);
-            let name = m.encoder.observation_inputs[&o.name].clone();
-            // Views of the caller's rows: an image batch is not copied.
-            let value = match data {
-                ObsData::F32(d) => TensorRef::from_array_view((shape, *d)).map(|t| t.into()),
-                ObsData::U8(d) => TensorRef::from_array_view((shape, *d)).map(|t| t.into()),
-            }
-            .map_err(|e| Error::Runtime(e.to_string()))?;
-            inputs.push((name, value));
-        }
-        let file = self.dir.join(&m.encoder.file);
-        let outputs = self.encoder.run(inputs).map_err(|e| run_error(&file, e))?;
-        gather(&file, &outputs, &m.latent, &m.encoder.latent_outputs, n)
+        self.split().0.encode(n, obs, previous)
     }
 
     /// F(z, u) for a batch: z [n, Dz], u [n, Du] -> z_pred [n, Dz].
     pub fn predict(&mut self, n: usize, z: &[f32], u: &[f32]) -> Result<Vec<f32>> {
-        let m = &self.manifest;
-        let d = &m.dynamics;
-        let mut inputs = split_latent(&m.latent, &d.latent_inputs, n, z)?;
-        inputs.push((d.control_input.clone(), tensor(vec![n, m.control.dim], u)?));
-        let file = self.dir.join(&d.file);
-        let outputs = self.dynamics.run(inputs).map_err(|e| run_error(&file, e))?;
-        gather(&file, &outputs, &m.latent, &d.latent_outputs, n)
+        self.split().1.predict(n, z, u)
+    }
+
+    /// The encoder and the dynamics as two handles, which can run on two
+    /// threads at once: a file's next batch is encoded while this one's
+    /// successors are predicted.
+    pub(crate) fn split(&mut self) -> (Encoder<'_>, Dynamics<'_>) {
+        (
+            Encoder {
+                manifest: &self.manifest,
+                dir: &self.dir,
+                session: &mut self.encoder,
+            },
+            Dynamics {
+                manifest: &self.manifest,
+                dir: &self.dir,
+                session: &mut self.dynamics,
+            },
+        )
     }
 
     /// F(z, u) and the prior's parameters, one flat array [n, part size]
@@ -527,6 +515,69 @@ impl Bundle {
 /// A graph that loads but cannot run on inputs of the manifest's shapes is
 /// the bundle's fault (a fixed batch dimension, an input the manifest does
 /// not describe), so it is bad input, naming the graph.
+/// A bundle's encoder graph, borrowed apart from its dynamics.
+pub(crate) struct Encoder<'a> {
+    pub manifest: &'a Manifest,
+    dir: &'a Path,
+    session: &'a mut Session,
+}
+
+impl Encoder<'_> {
+    /// [`Bundle::encode`].
+    pub fn encode(
+        &mut self,
+        n: usize,
+        obs: &[ObsData<'_>],
+        previous: Option<(&[f32], &[f32])>,
+    ) -> Result<Vec<f32>> {
+        let m = self.manifest;
+        let mut inputs: Vec<(String, ort::session::SessionInputValue<'_>)> = Vec::new();
+        if let (Some((z_prev, u_prev)), Some(c)) = (previous, &m.encoder.control_input) {
+            inputs.extend(split_latent(&m.latent, &m.encoder.state_inputs, n, z_prev)?);
+            inputs.push((c.clone(), tensor(vec![n, m.control.dim], u_prev)?));
+        } else if m.encoder.kind == super::manifest::EncoderKind::Recurrent {
+            return Err(Error::Internal(
+                "a recurrent encoder needs the previous latent and control".into(),
+            ));
+        }
+        for (o, data) in m.observations.iter().zip(obs) {
+            let mut shape = vec![n];
+            shape.extend(&o.shape);
+            let name = m.encoder.observation_inputs[&o.name].clone();
+            // Views of the caller's rows: an image batch is not copied.
+            let value = match data {
+                ObsData::F32(d) => TensorRef::from_array_view((shape, *d)).map(|t| t.into()),
+                ObsData::U8(d) => TensorRef::from_array_view((shape, *d)).map(|t| t.into()),
+            }
+            .map_err(|e| Error::Runtime(e.to_string()))?;
+            inputs.push((name, value));
+        }
+        let file = self.dir.join(&m.encoder.file);
+        let outputs = self.session.run(inputs).map_err(|e| run_error(&file, e))?;
+        gather(&file, &outputs, &m.latent, &m.encoder.latent_outputs, n)
+    }
+}
+
+/// A bundle's dynamics graph, borrowed apart from its encoder.
+pub(crate) struct Dynamics<'a> {
+    pub manifest: &'a Manifest,
+    dir: &'a Path,
+    session: &'a mut Session,
+}
+
+impl Dynamics<'_> {
+    /// [`Bundle::predict`].
+    pub fn predict(&mut self, n: usize, z: &[f32], u: &[f32]) -> Result<Vec<f32>> {
+        let m = self.manifest;
+        let d = &m.dynamics;
+        let mut inputs = split_latent(&m.latent, &d.latent_inputs, n, z)?;
+        inputs.push((d.control_input.clone(), tensor(vec![n, m.control.dim], u)?));
+        let file = self.dir.join(&d.file);
+        let outputs = self.session.run(inputs).map_err(|e| run_error(&file, e))?;
+        gather(&file, &outputs, &m.latent, &d.latent_outputs, n)
+    }
+}
+
 fn run_error(file: &Path, e: ort::Error) -> Error {
     Error::input(
         file,

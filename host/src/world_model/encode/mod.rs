@@ -7,9 +7,11 @@
 //! through under its own key.
 //!
 //! The file is read a chunk of steps at a time ([`steps`]), the next chunk
-//! while the bundle encodes this one, and the transitions are written as
-//! they come ([`crate::npz_stream`]): memory does not grow with the file,
-//! and observation files over 4 GiB (zip64) read as any other. The paths
+//! while the bundle encodes this one, whose successors the dynamics predict
+//! on a third thread while the encoder takes the next chunk; the transitions
+//! are written as they come ([`crate::npz_stream`]): memory does not grow
+//! with the file, and observation files over 4 GiB (zip64) read as any
+//! other. The paths
 //! that keep the latents in memory ([`encode_observations`], for `--model`)
 //! hold the latents, never the images.
 
@@ -20,7 +22,7 @@ use std::path::Path;
 
 use ndarray::ArrayD;
 
-use super::bundle::{Bundle, ObsData};
+use super::bundle::{Bundle, Dynamics, ObsData};
 use super::manifest::Dtype;
 use crate::npz::{self, AnyArray, Npz};
 use crate::npz_stream::{self as npzs, Column, NpyRows};
@@ -112,17 +114,19 @@ pub(crate) fn read_observations(npz: &mut Npz, bundle: &Bundle, n: usize) -> Res
 }
 
 /// Runs every chunk of `reader` through the bundle, reading the next chunk
-/// on another thread meanwhile, and hands each chunk's transitions to
-/// `sink`. Returns how many controls lie outside the manifest's bounds.
+/// on another thread meanwhile and predicting the successors on a third,
+/// and hands each chunk's transitions to `sink` (on that third thread).
+/// Returns how many controls lie outside the manifest's bounds.
 fn run(
     bundle: &mut Bundle,
     mut reader: StepReader,
     report: &dyn Report,
-    sink: &mut dyn FnMut(Batch) -> Result<()>,
+    sink: &mut (dyn FnMut(Batch) -> Result<()> + Send),
 ) -> Result<usize> {
     let n = reader.steps as u64;
     let c = bundle.manifest.control.clone();
     let mut stream = Stream::new(bundle);
+    let (mut encoder, mut dynamics) = bundle.split();
     let mut out_of_bounds = 0;
     report.stage("encoding", n);
     std::thread::scope(|scope| {
@@ -142,27 +146,46 @@ fn run(
                 break;
             }
         });
-        for steps in rx {
-            let steps = steps?;
-            let done = (steps.first + steps.len) as u64;
-            let batch = stream.push(bundle, &steps)?;
-            let _ = back.try_send(steps);
-            out_of_bounds += batch
-                .u
-                .chunks_exact(c.dim)
-                .filter(|row| {
-                    row.iter()
-                        .enumerate()
-                        .any(|(j, &x)| x < c.low[j] || x > c.high[j])
-                })
-                .count();
-            sink(batch)?;
-            report.position(done, n, "");
-            if report.cancelled() {
-                return Err(Error::Usage("cancelled".into()));
+        // The dynamics predict one chunk's successors while the encoder
+        // takes the next chunk: they are a sixth of a conv model's work.
+        let (to_dynamics, batches) = std::sync::mpsc::sync_channel::<Batch>(0);
+        let predicted = scope.spawn(move || -> Result<()> {
+            for mut batch in batches {
+                batch.z_pred = predict_all(&mut dynamics, &batch.z, &batch.u, &crate::NoReport)?;
+                sink(batch)?;
             }
-        }
-        Ok(())
+            Ok(())
+        });
+        let encoded = (|| {
+            for steps in rx {
+                let steps = steps?;
+                let done = (steps.first + steps.len) as u64;
+                let batch = stream.push(&mut encoder, &steps)?;
+                let _ = back.try_send(steps);
+                out_of_bounds += batch
+                    .u
+                    .chunks_exact(c.dim)
+                    .filter(|row| {
+                        row.iter()
+                            .enumerate()
+                            .any(|(j, &x)| x < c.low[j] || x > c.high[j])
+                    })
+                    .count();
+                if to_dynamics.send(batch).is_err() {
+                    break; // the dynamics stopped on an error, which join returns
+                }
+                report.position(done, n, "");
+                if report.cancelled() {
+                    return Err(Error::Usage("cancelled".into()));
+                }
+            }
+            Ok(())
+        })();
+        drop(to_dynamics);
+        let predicted = predicted
+            .join()
+            .unwrap_or_else(|_| Err(Error::Internal("the dynamics thread panicked".into())));
+        encoded.and(predicted)
     })?;
     report.finish();
     Ok(out_of_bounds)
@@ -217,17 +240,17 @@ pub fn encode_observations(
 /// F(z, u) for every row, in batches of [`BATCH`], each reported as a
 /// position of the caller's stage.
 pub(crate) fn predict_all(
-    bundle: &mut Bundle,
+    dynamics: &mut Dynamics,
     z: &[f32],
     u: &[f32],
     report: &dyn Report,
 ) -> Result<Vec<f32>> {
-    let (dz, du) = (bundle.dz(), bundle.du());
+    let (dz, du) = (dynamics.manifest.dz(), dynamics.manifest.control.dim);
     let n = u.len() / du.max(1);
     let mut z_pred = Vec::with_capacity(n * dz);
     for start in (0..n).step_by(BATCH) {
         let end = (start + BATCH).min(n);
-        z_pred.extend(bundle.predict(
+        z_pred.extend(dynamics.predict(
             end - start,
             &z[start * dz..end * dz],
             &u[start * du..end * du],

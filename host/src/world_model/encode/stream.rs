@@ -2,8 +2,9 @@
 //! next chunk, which holds its successor; a recurrent encoder's state is
 //! carried over the same boundary.
 
-use super::super::bundle::ObsData;
-use super::super::Bundle;
+use super::super::bundle::{Encoder, ObsData};
+use super::super::manifest::EncoderKind;
+use super::super::{Bundle, Manifest};
 use super::steps::{Gathered, Steps};
 use super::BATCH;
 use crate::Result;
@@ -75,9 +76,9 @@ impl Stream {
 
     /// Latents of a chunk's steps, in batches of [`BATCH`] consecutive steps
     /// (slices of the chunk, not copies).
-    fn encode_markov(&self, bundle: &mut Bundle, steps: &Steps) -> Result<Vec<f32>> {
+    fn encode_markov(&self, encoder: &mut Encoder, steps: &Steps) -> Result<Vec<f32>> {
         let mut z = Vec::with_capacity(steps.len * self.dz);
-        let per = per_step(bundle);
+        let per = per_step(encoder.manifest);
         for start in (0..steps.len).step_by(BATCH) {
             let end = (start + BATCH).min(steps.len);
             let obs: Vec<ObsData<'_>> = steps
@@ -89,7 +90,7 @@ impl Stream {
                     Gathered::U8(v) => ObsData::U8(&v[start * w..end * w]),
                 })
                 .collect();
-            z.extend(bundle.encode(end - start, &obs, None)?);
+            z.extend(encoder.encode(end - start, &obs, None)?);
         }
         Ok(z)
     }
@@ -98,7 +99,7 @@ impl Stream {
     /// episode in the chunk goes in one batch. An episode starts from zero
     /// latent and control; one that began in an earlier chunk goes on from
     /// that chunk's last step.
-    fn encode_recurrent(&self, bundle: &mut Bundle, steps: &Steps) -> Result<Vec<f32>> {
+    fn encode_recurrent(&self, encoder: &mut Encoder, steps: &Steps) -> Result<Vec<f32>> {
         let (dz, du) = (self.dz, self.du);
         let mut starts = vec![0usize];
         starts.extend((1..steps.len).filter(|&i| steps.episode[i] != steps.episode[i - 1]));
@@ -108,7 +109,7 @@ impl Stream {
             .map(|(k, &s)| starts.get(k + 1).copied().unwrap_or(steps.len) - s)
             .collect();
         let carried = self.last.as_ref().filter(|l| l.episode == steps.episode[0]);
-        let per = per_step(bundle);
+        let per = per_step(encoder.manifest);
         let mut z_all = vec![0.0f32; steps.len * dz];
         for t in 0..lengths.iter().copied().max().unwrap_or(0) {
             let active: Vec<usize> = (0..starts.len())
@@ -130,7 +131,7 @@ impl Stream {
                     u_prev[k * du..(k + 1) * du].copy_from_slice(up);
                 }
                 let obs = views(&steps.obs, &per, chunk);
-                let z = bundle.encode(chunk.len(), &as_data(&obs), Some((&z_prev, &u_prev)))?;
+                let z = encoder.encode(chunk.len(), &as_data(&obs), Some((&z_prev, &u_prev)))?;
                 for (k, &r) in chunk.iter().enumerate() {
                     z_all[r * dz..(r + 1) * dz].copy_from_slice(&z[k * dz..(k + 1) * dz]);
                 }
@@ -139,13 +140,14 @@ impl Stream {
         Ok(z_all)
     }
 
-    /// The transitions that end in this chunk, with their predictions.
-    pub fn push(&mut self, bundle: &mut Bundle, steps: &Steps) -> Result<Batch> {
+    /// The transitions that end in this chunk; `z_pred` is left empty, for
+    /// the dynamics to fill on their own thread.
+    pub fn push(&mut self, encoder: &mut Encoder, steps: &Steps) -> Result<Batch> {
         let (dz, du) = (self.dz, self.du);
-        let z = if bundle.is_recurrent() {
-            self.encode_recurrent(bundle, steps)?
+        let z = if encoder.manifest.encoder.kind == EncoderKind::Recurrent {
+            self.encode_recurrent(encoder, steps)?
         } else {
-            self.encode_markov(bundle, steps)?
+            self.encode_markov(encoder, steps)?
         };
         let mut b = Batch {
             z: Vec::new(),
@@ -214,15 +216,13 @@ impl Stream {
                 .map(|(p, &w)| p[end * w..].to_vec())
                 .collect(),
         });
-        b.z_pred = super::predict_all(bundle, &b.z, &b.u, &crate::NoReport)?;
         Ok(b)
     }
 }
 
 /// Values per step of each observation.
-fn per_step(bundle: &Bundle) -> Vec<usize> {
-    bundle
-        .manifest
+fn per_step(manifest: &Manifest) -> Vec<usize> {
+    manifest
         .observations
         .iter()
         .map(|o| o.shape.iter().product())
