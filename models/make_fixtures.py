@@ -12,6 +12,7 @@
           whose tangent is -J v (the right norms, the wrong directions);
 - fixed_batch: the linear bundle with an encoder whose batch dimension is
           fixed at 3, which loads but cannot run on other batch sizes;
+- fixed_batch_dynamics: the same with the dynamics' batch fixed instead;
 - rssm:   a small DreamerV3-style recurrent model: GRU core, categorical
           stochastic latent with unimix and a one-hot mode, deter and stoch as
           separate tensors, with observe, imagine and JVP graphs;
@@ -144,27 +145,33 @@ def lying():
         f.write("\n")
 
 
-def _linear_with_jvp(name, jvp_fn):
-    """The linear bundle's files with `jvp_fn` as its JVP graph."""
+def _linear_with(name, graph, fn, inputs, input_names, output_names):
+    """The linear bundle's files with `fn` as its `graph`."""
     import tempfile
 
     from oodtool_export import _save
 
     src, out = os.path.join(OUT, "linear"), os.path.join(OUT, name)
     os.makedirs(out, exist_ok=True)
-    for f in ("encoder.onnx", "dynamics.onnx", "obs.npz"):
-        shutil.copy(os.path.join(src, f), os.path.join(out, f))
+    for f in ("encoder.onnx", "dynamics.onnx", "jvp.onnx", "obs.npz"):
+        if f != graph:
+            shutil.copy(os.path.join(src, f), os.path.join(out, f))
     with open(os.path.join(src, "bundle.json")) as f:
         manifest = json.load(f)
     manifest["name"] = name
     with open(os.path.join(out, "bundle.json"), "w") as f:
         json.dump(manifest, f, indent=2)
         f.write("\n")
-    dz = manifest["latent"][0]["shape"][0]
     with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "jvp.onnx")
-        _save(jvp_fn, [("B", dz), ("B", DU), ("B", DU)], ["z", "u", "v"], ["z_pred", "jvp"], path)
-        shutil.copy(path, os.path.join(out, "jvp.onnx"))
+        path = os.path.join(tmp, graph)
+        _save(fn, inputs, input_names, output_names, path)
+        shutil.copy(path, os.path.join(out, graph))
+
+
+def _linear_with_jvp(name, jvp_fn):
+    """The linear bundle's files with `jvp_fn` as its JVP graph."""
+    dz = linear_model()[3]
+    _linear_with(name, "jvp.onnx", jvp_fn, [("B", dz), ("B", DU), ("B", DU)], ["z", "u", "v"], ["z_pred", "jvp"])
 
 
 def impostor():
@@ -191,25 +198,11 @@ def mirrored():
 
 
 def fixed_batch():
-    import tempfile
-
-    from oodtool_export import _save
-
-    enc, _, _, _ = linear_model()
-    src, out = os.path.join(OUT, "linear"), os.path.join(OUT, "fixed_batch")
-    os.makedirs(out, exist_ok=True)
-    for f in ("dynamics.onnx", "jvp.onnx", "obs.npz"):
-        shutil.copy(os.path.join(src, f), os.path.join(out, f))
-    with open(os.path.join(src, "bundle.json")) as f:
-        manifest = json.load(f)
-    manifest["name"] = "fixed_batch"
-    with open(os.path.join(out, "bundle.json"), "w") as f:
-        json.dump(manifest, f, indent=2)
-        f.write("\n")
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "encoder.onnx")
-        _save(enc, [(3, OBS)], ["obs"], ["z"], path)
-        shutil.copy(path, os.path.join(out, "encoder.onnx"))
+    """The linear bundle with one graph's batch dimension fixed at 3: the encoder (`fixed_batch`) or the dynamics
+    (`fixed_batch_dynamics`, which fails only after the encoder has run)."""
+    enc, dyn, _, dz = linear_model()
+    _linear_with("fixed_batch", "encoder.onnx", enc, [(3, OBS)], ["obs"], ["z"])
+    _linear_with("fixed_batch_dynamics", "dynamics.onnx", dyn, [(3, dz), (3, DU)], ["z", "u"], ["z_pred"])
 
 
 DETER, GROUPS, CLASSES, UNIMIX = 16, 4, 4, 0.01

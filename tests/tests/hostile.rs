@@ -603,22 +603,29 @@ fn a_jvp_graph_that_is_not_the_dynamics_derivative_fails_the_check() {
 fn a_graph_that_loads_but_cannot_run_is_bad_input_naming_the_graph() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let m = model_fixture("fixed_batch");
-    let (b, obs) = (m.to_str().unwrap(), m.join("obs.npz"));
-    let o = oodtool(
-        d,
-        &[
-            "encode",
-            "--model",
-            b,
-            "--obs",
-            obs.to_str().unwrap(),
-            "--out",
-            "z.npz",
-        ],
-    );
-    refused(&o, "fixed batch", &["encoder.onnx"]);
-    assert!(!d.join("z.npz").exists());
+    // The encoder fails first; the dynamics fail on their own thread, after
+    // the encoder has run.
+    for (fixture, graph) in [
+        ("fixed_batch", "encoder.onnx"),
+        ("fixed_batch_dynamics", "dynamics.onnx"),
+    ] {
+        let m = model_fixture(fixture);
+        let (b, obs) = (m.to_str().unwrap(), m.join("obs.npz"));
+        let o = oodtool(
+            d,
+            &[
+                "encode",
+                "--model",
+                b,
+                "--obs",
+                obs.to_str().unwrap(),
+                "--out",
+                "z.npz",
+            ],
+        );
+        refused(&o, fixture, &[graph]);
+        assert!(!d.join("z.npz").exists());
+    }
     // A manifest that declares no observations: the graph's input is named.
     let src = model_fixture("linear");
     let noobs = d.join("noobs");
