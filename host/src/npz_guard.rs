@@ -28,12 +28,17 @@ fn check_entry(head: &[u8], entry_size: u64) -> Result<(), String> {
     if !head.starts_with(b"\x93NUMPY") {
         return Ok(()); // not an npy header: ndarray-npy says what is wrong
     }
-    let header = match header::read(&mut &head[..]) {
-        Ok(h) => h,
-        // A header longer than the bytes read is unusual but not wrong.
-        Err(_) if head.len() as u64 == HEAD_BYTES && entry_size > HEAD_BYTES => return Ok(()),
-        Err(e) => return Err(e),
-    };
+    let (dict_len, start) = header::prefix(&mut &head[..])?;
+    // ndarray-npy allocates the header length before it reads the header.
+    if start + dict_len > entry_size {
+        return Err(format!(
+            "its header length ({dict_len} bytes) reaches past the entry's {entry_size} bytes (truncated or corrupt)"
+        ));
+    }
+    if start + dict_len > head.len() as u64 {
+        return Ok(()); // longer than the bytes read, but within the entry
+    }
+    let header = header::read(&mut &head[..])?;
     let shape = header
         .shape
         .iter()
@@ -134,7 +139,12 @@ mod tests {
         v2[6] = 2;
         assert!(check_entry(&v2, v2.len() as u64)
             .unwrap_err()
-            .contains("corrupt"));
+            .contains("header length"));
+        // The same over an entry larger than the bytes read for its header.
+        v2.extend(vec![0u8; 2 * HEAD_BYTES as usize]);
+        assert!(check_entry(&v2[..HEAD_BYTES as usize], v2.len() as u64)
+            .unwrap_err()
+            .contains("reaches past"));
         // Unicode strings hold four bytes a character.
         let text = npy("3", "<U10", 40);
         assert!(check_entry(&text, text.len() as u64)

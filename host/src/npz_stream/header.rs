@@ -86,31 +86,36 @@ fn parse_dict(dict: &str) -> Result<(String, bool, Vec<u64>), String> {
     Ok((descr, fortran_order, shape))
 }
 
-/// Reads the header from the start of an entry.
-pub fn read(r: &mut impl Read) -> Result<NpyHeader, String> {
+/// The header's dict length and where the dict starts, from the magic,
+/// version and length that open an entry.
+pub fn prefix(r: &mut impl Read) -> Result<(u64, u64), String> {
     let cut = |e: std::io::Error| format!("its .npy header cannot be read ({e})");
     let mut head = [0u8; 8];
     r.read_exact(&mut head).map_err(cut)?;
     if &head[..6] != b"\x93NUMPY" {
         return Err("it is not a .npy array (no NUMPY magic)".into());
     }
-    let (dict_len, start) = match head[6] {
+    match head[6] {
         1 => {
             let mut l = [0u8; 2];
             r.read_exact(&mut l).map_err(cut)?;
-            (u64::from(u16::from_le_bytes(l)), 10)
+            Ok((u64::from(u16::from_le_bytes(l)), 10))
         }
         2 | 3 => {
             let mut l = [0u8; 4];
             r.read_exact(&mut l).map_err(cut)?;
-            (u64::from(u32::from_le_bytes(l)), 12)
+            Ok((u64::from(u32::from_le_bytes(l)), 12))
         }
-        v => {
-            return Err(format!(
-                "its .npy format version {v} is not one NumPy writes"
-            ))
-        }
-    };
+        v => Err(format!(
+            "its .npy format version {v} is not one NumPy writes"
+        )),
+    }
+}
+
+/// Reads the header from the start of an entry.
+pub fn read(r: &mut impl Read) -> Result<NpyHeader, String> {
+    let cut = |e: std::io::Error| format!("its .npy header cannot be read ({e})");
+    let (dict_len, start) = prefix(r)?;
     if dict_len > 1 << 20 {
         return Err(format!("its header claims {dict_len} bytes (corrupt)"));
     }

@@ -185,7 +185,9 @@ fn run(
         let predicted = predicted
             .join()
             .unwrap_or_else(|_| Err(Error::Internal("the dynamics thread panicked".into())));
-        encoded.and(predicted)
+        // The dynamics work a chunk behind the encoder: their error is the
+        // earlier one.
+        predicted.and(encoded)
     })?;
     report.finish();
     Ok(out_of_bounds)
