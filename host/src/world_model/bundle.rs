@@ -414,7 +414,7 @@ impl Bundle {
     }
 
     pub fn is_recurrent(&self) -> bool {
-        self.manifest.encoder.kind == super::manifest::EncoderKind::Recurrent
+        self.manifest.is_recurrent()
     }
 
     /// Encodes a batch of `n` observations (one slice per manifest
@@ -512,9 +512,6 @@ impl Bundle {
     }
 }
 
-/// A graph that loads but cannot run on inputs of the manifest's shapes is
-/// the bundle's fault (a fixed batch dimension, an input the manifest does
-/// not describe), so it is bad input, naming the graph.
 /// A bundle's encoder graph, borrowed apart from its dynamics.
 pub(crate) struct Encoder<'a> {
     pub manifest: &'a Manifest,
@@ -535,7 +532,7 @@ impl Encoder<'_> {
         if let (Some((z_prev, u_prev)), Some(c)) = (previous, &m.encoder.control_input) {
             inputs.extend(split_latent(&m.latent, &m.encoder.state_inputs, n, z_prev)?);
             inputs.push((c.clone(), tensor(vec![n, m.control.dim], u_prev)?));
-        } else if m.encoder.kind == super::manifest::EncoderKind::Recurrent {
+        } else if m.is_recurrent() {
             return Err(Error::Internal(
                 "a recurrent encoder needs the previous latent and control".into(),
             ));
@@ -578,6 +575,9 @@ impl Dynamics<'_> {
     }
 }
 
+/// A graph that loads but cannot run on inputs of the manifest's shapes is
+/// the bundle's fault (a fixed batch dimension, an input the manifest does
+/// not describe), so it is bad input, naming the graph.
 fn run_error(file: &Path, e: ort::Error) -> Error {
     Error::input(
         file,

@@ -322,6 +322,11 @@ impl Manifest {
         Ok(())
     }
 
+    /// True for an encoder that takes the previous latent and control.
+    pub fn is_recurrent(&self) -> bool {
+        self.encoder.kind == EncoderKind::Recurrent
+    }
+
     pub fn dz(&self) -> usize {
         self.latent.iter().map(LatentPart::size).sum()
     }

@@ -5,7 +5,6 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use oodtool::world_model::manifest::EncoderKind;
 use oodtool::world_model::Manifest;
 
 use super::error::{ReportError, Result};
@@ -58,7 +57,7 @@ pub(super) fn check_label(label: &str) -> Result<()> {
 /// Markov encoder can; `models/dubins/README.md` has the recurrent models'
 /// figures. An unreadable manifest is left to the report to name.
 fn is_recurrent(dir: &Path) -> bool {
-    Manifest::read(dir).is_ok_and(|m| m.encoder.kind == EncoderKind::Recurrent)
+    Manifest::read(dir).is_ok_and(|m| m.is_recurrent())
 }
 
 /// The bundles at the standard places under `root`: every

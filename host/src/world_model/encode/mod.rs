@@ -11,9 +11,9 @@
 //! on a third thread while the encoder takes the next chunk; the transitions
 //! are written as they come ([`crate::npz_stream`]): memory does not grow
 //! with the file, and observation files over 4 GiB (zip64) read as any
-//! other. The paths
-//! that keep the latents in memory ([`encode_observations`], for `--model`)
-//! hold the latents, never the images.
+//! other. The paths that keep the latents in memory
+//! ([`encode_observations`], for `--model`) hold the latents, never the
+//! images.
 
 mod steps;
 mod stream;

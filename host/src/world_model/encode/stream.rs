@@ -3,7 +3,6 @@
 //! carried over the same boundary.
 
 use super::super::bundle::{Encoder, ObsData};
-use super::super::manifest::EncoderKind;
 use super::super::{Bundle, Manifest};
 use super::steps::{Gathered, Steps};
 use super::BATCH;
@@ -144,7 +143,7 @@ impl Stream {
     /// the dynamics to fill on their own thread.
     pub fn push(&mut self, encoder: &mut Encoder, steps: &Steps) -> Result<Batch> {
         let (dz, du) = (self.dz, self.du);
-        let z = if encoder.manifest.encoder.kind == EncoderKind::Recurrent {
+        let z = if encoder.manifest.is_recurrent() {
             self.encode_recurrent(encoder, steps)?
         } else {
             self.encode_markov(encoder, steps)?
