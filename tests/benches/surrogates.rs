@@ -49,6 +49,9 @@ struct Case {
     /// The time compared, and for training the whole fit's.
     ours: Box<dyn FnMut() -> (f64, Option<f64>)>,
     jax: Vec<String>,
+    /// FLOP of one call as our graph computes it, for the cases bound by
+    /// matrix products.
+    flop: Option<f64>,
 }
 
 /// Notes when a fit reports its last epoch (done = total), which both
@@ -85,6 +88,14 @@ fn fitted(lib: &Library, config: &str) -> Detector {
     d
 }
 
+/// The fm proxy score of one row: L Euler steps of the field's products
+/// (y into the first layer, the hidden layers, the output layer); the (z, u)
+/// part of the first layer is computed once and left out.
+fn fm_flop(batch: usize, width: usize, depth: usize, steps: usize) -> f64 {
+    let per_step = 2 * DZ * width + (depth - 1) * width * width;
+    (2 * batch * steps * per_step) as f64
+}
+
 fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case {
     let q = Set::gaussian(batch, DZ, DU, 0.3, 2);
     let mut out = vec![0.0; batch];
@@ -106,6 +117,7 @@ fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case
             (median(&times), None)
         }),
         jax,
+        flop: None,
     }
 }
 
@@ -130,6 +142,7 @@ fn training(label: &str, lib: &'static Library, config: String, jax: Vec<String>
             )
         }),
         jax,
+        flop: None,
     }
 }
 
@@ -145,7 +158,7 @@ fn main() {
     let train_common = format!(r#""epochs": {EPOCHS}, "batch": {BATCH}, "holdout": 0.0"#);
     let mut cases = Vec::new();
     for batch in [64, 1024] {
-        cases.push(scoring(
+        let mut case = scoring(
             "fm",
             fitted(fm, &format!("{{{fm_net}, \"epochs\": 1}}")),
             batch,
@@ -153,7 +166,9 @@ fn main() {
                 .into_iter()
                 .chain(strings(&[DZ, DU, 256, 3, 10, batch, REPEATS]))
                 .collect(),
-        ));
+        );
+        case.flop = Some(fm_flop(batch, 256, 3, 10));
+        cases.push(case);
     }
     for batch in [64, 1024] {
         cases.push(scoring(
@@ -190,6 +205,14 @@ fn main() {
         .filter(|a| !a.starts_with('-'))
         .collect();
     cases.retain(|c| only.iter().all(|o| c.label.contains(o.as_str())));
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let peak = oodtool_tests::peak::fma_peak(cores);
+    if let Some(p) = peak {
+        println!(
+            "the machine's f32 FMA peak, {cores} threads at once: {:.0} GFLOP/s",
+            p / 1e9
+        );
+    }
     println!(
         "oodtool vs JAX, {ROUNDS} alternating rounds (Dz = {DZ}, Du = {DU}); time ratio oodtool / JAX, ratio of medians with a 95% bootstrap interval, limit on its upper end:"
     );
@@ -226,6 +249,16 @@ fn main() {
             median(&ours) / median(&theirs),
             if hi <= limit { "met" } else { "not met" }
         );
+        if let (Some(flop), Some(peak)) = (c.flop, peak) {
+            println!(
+                "  {:<36} {:.2} GFLOP a call: oodtool {:.0} GFLOP/s, JAX {:.0}; at the FMA peak it would take {:.2} of JAX's time",
+                "",
+                flop / 1e9,
+                flop / median(&ours) / 1e9,
+                flop / median(&theirs) / 1e9,
+                flop / peak / median(&theirs),
+            );
+        }
         if !whole.is_empty() {
             let (lo, hi) = ratio_interval(&whole, &theirs);
             println!(

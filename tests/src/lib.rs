@@ -6,6 +6,7 @@
 //! built on first use into `target/fixtures`.
 
 pub mod heldout;
+pub mod peak;
 pub mod stats;
 
 use std::path::{Path, PathBuf};
