@@ -131,5 +131,5 @@ $(KNN_DUBINS): | build
 
 bench: deps $(PYENV)/bin/python fixtures python-package $(KNN_DUBINS)
 	$(CARGO) build --release --locked -p oodtool-knn -p oodtool-fm -p oodtool-ensemble -p oodtool-capi
-	OODTOOL_KNN_DUBINS=$(KNN_DUBINS) $(CARGO) bench --locked -p oodtool-tests
+	OODTOOL_KNN_DUBINS=$(abspath $(KNN_DUBINS)) $(CARGO) bench --locked -p oodtool-tests
 	$(CARGO) bench --locked -p oodtool-fm -p oodtool-ensemble --bench heldout

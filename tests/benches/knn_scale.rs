@@ -17,7 +17,8 @@
 //! centroids). On the Dz = 1536 set, IVF-PQ too (FAISS's own index, not
 //! the plugin's: compressed codes, to see whether they save memory at the
 //! recall the plugin needs). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set
-//! only, `OODTOOL_KNN_SCALE=wide` the Dz = 1536 set only.
+//! only, `OODTOOL_KNN_SCALE=wide` the Dz = 1536 set only,
+//! `OODTOOL_KNN_SCALE=dubins` the Dubins set only.
 
 use std::time::Instant;
 
@@ -378,6 +379,10 @@ fn main() {
         wide_study(&probes);
         return;
     }
+    if mode == "dubins" {
+        dubins_study(&probes);
+        return;
+    }
     if small {
         let data = mixture(100_000, 64, 1);
         study(&data, &[256, 1024], &probes);
@@ -395,11 +400,19 @@ fn main() {
         r#"{"index": "ivf", "nlist": 4096, "train_size": 262144}"#,
     );
     drop(data);
-    if let Ok(path) = std::env::var("OODTOOL_KNN_DUBINS") {
-        if let Some(data) = dubins(&path) {
-            let nlist = ((data.n() as f64).sqrt() * 4.0) as usize;
-            study(&data, &[nlist], &probes);
-        }
-    }
+    dubins_study(&probes);
     wide_study(&probes);
+}
+
+/// The Dubins set, at the default cell count, when `OODTOOL_KNN_DUBINS`
+/// names it.
+fn dubins_study(probes: &[usize]) {
+    let Ok(path) = std::env::var("OODTOOL_KNN_DUBINS") else {
+        println!("(no Dubins set: OODTOOL_KNN_DUBINS names none; make bench makes one)");
+        return;
+    };
+    if let Some(data) = dubins(&path) {
+        let nlist = ((data.n() as f64).sqrt() * 4.0) as usize;
+        study(&data, &[nlist], probes);
+    }
 }
