@@ -67,16 +67,24 @@ fi
 
 echo "== CLI checks of the committed bundles [$(elapsed)]"
 cargo build -q -p oodtool
-for variant in vanilla regularized lam10_zu4; do
+for variant in vanilla regularized lam10_zu4 rssm_long rssm_long_deter_lam30_g0.48; do
   b=models/dubins/$variant
   [ -f "$b/bundle.json" ] || continue
   target/debug/oodtool inspect "$b"
   target/debug/oodtool encode --model "$b" --obs "$OUT/data/test.npz" --out "$OUT/enc_$variant.npz"
-  g=$("$PY" -c "import json; r = json.load(open('models/dubins/runs/${variant}_seed0.json')); print(r['g'] or r['g_reference']['g'])")
+  # The recurrent twin has no hinge of its own: it is checked at its regularized model's.
+  run=$variant
+  [ "$variant" = rssm_long ] && run=rssm_long_deter_lam30_g0.48
+  g=$("$PY" -c "import json; r = json.load(open('models/dubins/runs/${run}_seed0.json')); print(r['g'] or r['g_reference']['g'])")
   # The finite differences run the float32 dynamics with a step of 1e-3 of the control range: their
   # round-off is ~1e-3 to 1e-2 of a norm this small, so the JVP check gets a 2% tolerance (the JVP graph
-  # itself matches jax.jvp to ~1e-7, see the run JSON's export check).
+  # itself matches jax.jvp to ~1e-7, see the run JSON's export check). The recurrent dynamics (a GRU
+  # step) round off more: on the vanilla twin's smallest tangents the largest relative error read 3.0e-2
+  # at a step of 1e-3, 1.1e-2 at 4e-3 and 3.6e-3 at 1e-2 (falling with the step, so round-off, not a
+  # wrong derivative), so they are checked at 1e-2.
+  step=0.001
+  [[ "$variant" == rssm* ]] && step=0.01
   target/debug/oodtool sensitivity --model "$b" --data "$OUT/enc_$variant.npz" --g "$g" --group near --check-jvp \
-    --tolerance 0.02 --out "$OUT/sens_$variant.csv"
+    --tolerance 0.02 --fd-step "$step" --out "$OUT/sens_$variant.csv"
 done
 echo "== regenerated in $(elapsed)"

@@ -1,5 +1,5 @@
 //! The committed Dubins world models (models/dubins/{vanilla,regularized,
-//! lam10_zu4})
+//! lam10_zu4} and the recurrent pair rssm_long{,_deter_lam30_g0.48})
 //! load in oodtool, encode a freshly generated test split, and pass the
 //! JVP-against-finite-differences check.
 
@@ -24,7 +24,15 @@ fn generate(dir: &Path) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
-fn check(variant: &str) {
+/// The finite-difference step of the check, relative to the control range.
+const MARKOV_STEP: &str = "1e-3";
+/// A GRU step rounds off more than the Markov MLP: on the vanilla recurrent
+/// model's smallest tangents the largest relative error was 3.0e-2 at a step
+/// of 1e-3, 1.1e-2 at 4e-3 and 3.6e-3 at 1e-2 (falling as the step grows, so
+/// the round-off of the differences, not a wrong derivative).
+const RECURRENT_STEP: &str = "1e-2";
+
+fn check(variant: &str, fd_step: &str) {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
     generate(&d.join("data"));
@@ -61,6 +69,8 @@ fn check(variant: &str) {
             // f32 rounding over the finite-difference step alone is ~1e-3.
             "--tolerance",
             "1e-2",
+            "--fd-step",
+            fd_step,
             "--json",
         ],
     );
@@ -76,15 +86,25 @@ fn check(variant: &str) {
 
 #[test]
 fn the_vanilla_bundle_encodes_and_passes_the_jvp_check() {
-    check("vanilla");
+    check("vanilla", MARKOV_STEP);
 }
 
 #[test]
 fn the_regularized_bundle_encodes_and_passes_the_jvp_check() {
-    check("regularized");
+    check("regularized", MARKOV_STEP);
 }
 
 #[test]
 fn the_support_specific_regularized_bundle_encodes_and_passes_the_jvp_check() {
-    check("lam10_zu4");
+    check("lam10_zu4", MARKOV_STEP);
+}
+
+#[test]
+fn the_recurrent_bundle_encodes_and_passes_the_jvp_check() {
+    check("rssm_long", RECURRENT_STEP);
+}
+
+#[test]
+fn the_regularized_recurrent_bundle_encodes_and_passes_the_jvp_check() {
+    check("rssm_long_deter_lam30_g0.48", RECURRENT_STEP);
 }
