@@ -16,9 +16,9 @@
 //! rebuilds a flat index, and assigns an IVF index's references to its saved
 //! centroids). On the Dz = 1536 set, IVF-PQ too (FAISS's own index, not
 //! the plugin's: compressed codes, to see whether they save memory at the
-//! recall the plugin needs). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set
-//! only, `OODTOOL_KNN_SCALE=wide` the Dz = 1536 set only,
-//! `OODTOOL_KNN_SCALE=dubins` the Dubins set only.
+//! recall the plugin needs; only with `OODTOOL_KNN_SCALE=wide`, which runs the
+//! Dz = 1536 set alone). `OODTOOL_KNN_SCALE=small` runs a 100k x 64 set
+//! only, `OODTOOL_KNN_SCALE=dubins` the Dubins set only.
 
 use std::time::Instant;
 
@@ -321,9 +321,15 @@ fn pq_study(
     }
 }
 
-fn wide_study(probes: &[usize]) {
+/// The Dz = 1536 set; with `pq`, FAISS's IVF-PQ beside it (about ten
+/// minutes of k-means and encoding, for an index the plugin does not offer).
+fn wide_study(probes: &[usize], pq: bool) {
     let wide = mixture(200_000, 1536, 2);
     let (mut flat, exact) = study(&wide, &[1024], probes);
+    if !pq {
+        println!("(IVF-PQ left out: OODTOOL_KNN_SCALE=wide runs it)");
+        return;
+    }
     for nlist_m in [(1024, 96), (1024, 192)] {
         pq_study(&wide, &mut flat, &exact, nlist_m, &probes[..3]);
     }
@@ -376,7 +382,7 @@ fn main() {
     let probes = [4usize, 8, 16, 32, 64];
     println!("# kNN at scale (k = {K}, {ROUNDS} interleaved rounds)");
     if mode == "wide" {
-        wide_study(&probes);
+        wide_study(&probes, true);
         return;
     }
     if mode == "dubins" {
@@ -401,7 +407,7 @@ fn main() {
     );
     drop(data);
     dubins_study(&probes);
-    wide_study(&probes);
+    wide_study(&probes, false);
 }
 
 /// The Dubins set, at the default cell count, when `OODTOOL_KNN_DUBINS`
