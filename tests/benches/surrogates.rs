@@ -88,9 +88,9 @@ fn fitted(lib: &Library, config: &str) -> Detector {
     d
 }
 
-/// The fm proxy score of one row: L Euler steps of the field's products
-/// (y into the first layer, the hidden layers, the output layer); the (z, u)
-/// part of the first layer is computed once and left out.
+/// FLOP of the fm proxy score of `batch` rows: per row, L Euler steps of the
+/// field's products (y into the first layer, the hidden layers, the output
+/// layer); the (z, u) part of the first layer, computed once, is left out.
 fn fm_flop(batch: usize, width: usize, depth: usize, steps: usize) -> f64 {
     let per_step = 2 * DZ * width + (depth - 1) * width * width;
     (2 * batch * steps * per_step) as f64
