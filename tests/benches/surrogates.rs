@@ -35,6 +35,11 @@ const ROUNDS: usize = 15;
 const TRAIN_N: usize = 4096;
 const EPOCHS: usize = 3;
 const BATCH: usize = 256;
+/// The fm network: the plugin's config, the JAX reference's arguments and
+/// the FLOP count all read these.
+const FM_WIDTH: usize = 256;
+const FM_DEPTH: usize = 3;
+const FM_STEPS: usize = 10;
 /// Untimed scoring before each round's timed calls: the JAX process times
 /// its calls after seconds of import and compile, and a CPU that has idled
 /// meanwhile runs the first milliseconds of work slower.
@@ -91,9 +96,9 @@ fn fitted(lib: &Library, config: &str) -> Detector {
 /// FLOP of the fm proxy score of `batch` rows: per row, L Euler steps of the
 /// field's products (y into the first layer, the hidden layers, the output
 /// layer); the (z, u) part of the first layer, computed once, is left out.
-fn fm_flop(batch: usize, width: usize, depth: usize, steps: usize) -> f64 {
-    let per_step = 2 * DZ * width + (depth - 1) * width * width;
-    (2 * batch * steps * per_step) as f64
+fn fm_flop(batch: usize) -> f64 {
+    let per_step = 2 * DZ * FM_WIDTH + (FM_DEPTH - 1) * FM_WIDTH * FM_WIDTH;
+    (2 * batch * FM_STEPS * per_step) as f64
 }
 
 fn scoring(label: &str, mut d: Detector, batch: usize, jax: Vec<String>) -> Case {
@@ -154,7 +159,7 @@ fn main() {
     let ens: &'static Library = reg
         .get("ensemble")
         .expect("build the plugins: cargo build --release -p oodtool-fm -p oodtool-ensemble");
-    let fm_net = r#""width": 256, "depth": 3, "steps": 10"#;
+    let fm_net = format!(r#""width": {FM_WIDTH}, "depth": {FM_DEPTH}, "steps": {FM_STEPS}"#);
     let train_common = format!(r#""epochs": {EPOCHS}, "batch": {BATCH}, "holdout": 0.0"#);
     let mut cases = Vec::new();
     for batch in [64, 1024] {
@@ -164,10 +169,12 @@ fn main() {
             batch,
             ["fm-score".into()]
                 .into_iter()
-                .chain(strings(&[DZ, DU, 256, 3, 10, batch, REPEATS]))
+                .chain(strings(&[
+                    DZ, DU, FM_WIDTH, FM_DEPTH, FM_STEPS, batch, REPEATS,
+                ]))
                 .collect(),
         );
-        case.flop = Some(fm_flop(batch, 256, 3, 10));
+        case.flop = Some(fm_flop(batch));
         cases.push(case);
     }
     for batch in [64, 1024] {
@@ -187,7 +194,9 @@ fn main() {
         format!("{{{fm_net}, {train_common}}}"),
         ["fm-train".into()]
             .into_iter()
-            .chain(strings(&[DZ, DU, 256, 3, TRAIN_N, EPOCHS, BATCH]))
+            .chain(strings(&[
+                DZ, DU, FM_WIDTH, FM_DEPTH, TRAIN_N, EPOCHS, BATCH,
+            ]))
             .collect(),
     ));
     cases.push(training(
