@@ -115,7 +115,7 @@ pub fn demonstrations(
     Ok((train, calibration))
 }
 
-/// Fits `surrogate` (its defaults) on `train` and calibrates it at `alpha`
+/// Fits `surrogate` (its defaults) on `train` and calibrates it at `alphas`
 /// on `calibration`, loading the plugin from `plugin_dir` only.
 #[allow(clippy::too_many_arguments)]
 pub fn fit_on(
@@ -125,7 +125,7 @@ pub fn fit_on(
     train: &Latents,
     calibration: &Latents,
     seed: u64,
-    alpha: Alpha,
+    alphas: &[Alpha],
     options: &FilterOptions,
 ) -> Result<Filter> {
     // Only the given folder: a planner should know exactly which plugin
@@ -143,7 +143,7 @@ pub fn fit_on(
         seed,
         train: train.view(dz, du)?,
         calibration: calibration.view(dz, du)?,
-        alphas: &[alpha],
+        alphas,
     };
     Ok(Filter::fit(bundle, lib, spec, options)?)
 }
@@ -171,7 +171,7 @@ pub fn fit_filter(
         &train,
         &calibration,
         seed,
-        alpha,
+        &[alpha],
         options,
     )
 }

@@ -5,6 +5,7 @@
 //! Open it once ([`Filter::open`] from paths, or [`Filter::fit`] from arrays
 //! in memory), then call its verbs from any number of threads:
 //! [`Filter::score_controls`], [`Filter::filter`], [`Filter::filter_batch`],
+//! [`Filter::filter_ahead`] (the filter over an imagined rollout),
 //! [`Filter::in_avoid_set`], and [`Filter::observer`] for a per-episode
 //! encoder state. The verbs do no file I/O and never print; what a planner
 //! should know but need not stop for comes back as [`Warning`] values.
@@ -20,6 +21,7 @@
 pub mod audit;
 mod candidates;
 pub mod deadline;
+mod lookahead;
 mod memory;
 mod observer;
 mod options;
@@ -39,6 +41,7 @@ use crate::world_model::{Bundle, BundleOptions};
 use crate::{Error, Result};
 
 pub use candidates::{stream_seed, uniform, Candidates};
+pub use lookahead::{Lookahead, Rollout, MAX_HORIZON};
 pub use memory::{transitions, FitSpec};
 pub use observer::Observer;
 pub use options::{FilterOptions, PluginSearch, Threads};

@@ -122,7 +122,7 @@ pub struct AvoidCheck {
 }
 
 /// The lowest score's index, the lowest index among ties.
-fn argmin(scores: &[f32]) -> usize {
+pub(super) fn argmin(scores: &[f32]) -> usize {
     let mut best = 0;
     for (i, &s) in scores.iter().enumerate() {
         if s < scores[best] {
@@ -133,20 +133,20 @@ fn argmin(scores: &[f32]) -> usize {
 }
 
 /// Rows of (z, u) to run through the dynamics and the surrogate together.
-struct Rows {
-    z: Vec<f32>,
-    u: Vec<f32>,
-    warnings: Vec<Warning>,
+pub(super) struct Rows {
+    pub(super) z: Vec<f32>,
+    pub(super) u: Vec<f32>,
+    pub(super) warnings: Vec<Warning>,
 }
 
 /// Rows scored: z_pred and the scores, failures marked.
-struct ScoredRows {
-    z_pred: Vec<f32>,
-    scored: Scored,
+pub(super) struct ScoredRows {
+    pub(super) z_pred: Vec<f32>,
+    pub(super) scored: Scored,
 }
 
 impl Filter {
-    fn check_state(&self, z: &[f32], n: usize) -> Result<()> {
+    pub(super) fn check_state(&self, z: &[f32], n: usize) -> Result<()> {
         if z.len() != n * self.info.dz {
             return Err(Error::Usage(format!(
                 "z holds {} values; expected {n} state(s) of Dz = {}",
@@ -157,7 +157,7 @@ impl Filter {
         Ok(())
     }
 
-    fn check_control(&self, u: &[f32], n: usize, what: &str) -> Result<()> {
+    pub(super) fn check_control(&self, u: &[f32], n: usize, what: &str) -> Result<()> {
         if u.len() != n * self.info.du {
             return Err(Error::Usage(format!(
                 "{what} holds {} values; expected {n} control(s) of Du = {}",
@@ -168,7 +168,14 @@ impl Filter {
         Ok(())
     }
 
-    fn push(&self, rows: &mut Rows, z: &[f32], u: &[f32], state: usize, candidate: Option<usize>) {
+    pub(super) fn push(
+        &self,
+        rows: &mut Rows,
+        z: &[f32],
+        u: &[f32],
+        state: usize,
+        candidate: Option<usize>,
+    ) {
         rows.z.extend_from_slice(z);
         rows.u.extend_from_slice(u);
         if !self.info.control.in_bounds(u) {
@@ -178,7 +185,7 @@ impl Filter {
     }
 
     /// The dynamics, then the surrogate, failing closed row by row.
-    fn run(&self, rows: &Rows) -> Result<ScoredRows> {
+    pub(super) fn run(&self, rows: &Rows) -> Result<ScoredRows> {
         let (dz, du) = (self.info.dz, self.info.du);
         let n = rows.u.len() / du;
         let z_pred = lock(&self.bundle).predict(n, &rows.z, &rows.u)?;
@@ -189,7 +196,7 @@ impl Filter {
         Ok(ScoredRows { z_pred, scored })
     }
 
-    fn unscored(scored: &Scored, range: std::ops::Range<usize>) -> Option<Warning> {
+    pub(super) fn unscored(scored: &Scored, range: std::ops::Range<usize>) -> Option<Warning> {
         let count = scored.failed[range].iter().filter(|f| **f).count();
         (count > 0).then(|| Warning::Unscored {
             count,
@@ -197,7 +204,7 @@ impl Filter {
         })
     }
 
-    fn p_values(&self, scored: &Scored, range: std::ops::Range<usize>) -> Vec<f64> {
+    pub(super) fn p_values(&self, scored: &Scored, range: std::ops::Range<usize>) -> Vec<f64> {
         range
             .map(|i| {
                 if scored.failed[i] {

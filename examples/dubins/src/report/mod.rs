@@ -7,7 +7,8 @@
 //! - [`model`]: the bundle as encoder, dynamics and control Jacobian;
 //! - [`measure`]: what is measured with each model, with [`heatmap`]
 //!   (binning over position space) and [`response`] (E^F against E^O);
-//! - [`plot`]: the PNGs; [`summary`], [`levers`], [`table`], [`markdown`]:
+//! - [`plot`]: the PNGs, and [`trajectories`] the closed loop's; [`summary`],
+//!   [`levers`], [`table`], [`markdown`]:
 //!   the report.
 //!
 //! The library never prints: progress goes to a callback, and the outcome
@@ -26,6 +27,7 @@ pub mod response;
 pub mod runs;
 pub mod summary;
 pub mod table;
+pub mod trajectories;
 
 use std::fs;
 use std::io::Write;

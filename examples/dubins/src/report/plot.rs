@@ -19,7 +19,7 @@ use super::table::short;
 
 /// Text needs a font, and plotters' `ttf` feature would load the system's
 /// through fontconfig; DejaVu Sans is embedded instead (see Cargo.toml).
-fn ensure_font() -> Result<(), String> {
+pub(crate) fn ensure_font() -> Result<(), String> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| {
         register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular()).is_ok()
@@ -28,7 +28,7 @@ fn ensure_font() -> Result<(), String> {
         .ok_or_else(|| "the embedded DejaVu Sans font does not load".to_owned())
 }
 
-fn text_err<E: std::fmt::Display>(e: E) -> String {
+pub(crate) fn text_err<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
@@ -131,7 +131,7 @@ pub fn heatmap_png(h: &HeatMap<'_>) -> Result<Vec<u8>, String> {
     encode_png(&buf, w, ht)
 }
 
-fn circle(r: f64) -> Vec<(f64, f64)> {
+pub(crate) fn circle(r: f64) -> Vec<(f64, f64)> {
     (0..=180)
         .map(|i| {
             let a = TAU * f64::from(i) / 180.0;
@@ -393,7 +393,7 @@ pub fn response_png(p: &ResponsePlot<'_>) -> Result<Vec<u8>, String> {
     encode_png(&buf, w, h)
 }
 
-fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, String> {
+pub(crate) fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     {
         let mut enc = png::Encoder::new(&mut out, w, h);
