@@ -11,7 +11,8 @@
 //! per-call overhead: the median over calls of the filter's time minus the
 //! time of the same dynamics run and surrogate call made directly on the
 //! filter's own sessions and instance beside it (the two in alternating
-//! order), with a bootstrap interval.
+//! order), with a bootstrap interval; and the lookahead filter
+//! (`Filter::filter_ahead`, H = 5 and 10) against the one-step filter.
 //!
 //! Run with `make bench` (release plugins and the Python environment), or
 //! `cargo bench -p oodtool-tests --bench filter_latency -- knn` for one
@@ -23,7 +24,7 @@ use std::time::Instant;
 
 use ndarray::Array2;
 use ndarray_npy::NpzWriter;
-use oodtool::filter::{Candidates, Filter, FilterOptions, FitSpec};
+use oodtool::filter::{Candidates, Filter, FilterOptions, FitSpec, Lookahead, Rollout};
 use oodtool::world_model::{Bundle, BundleOptions};
 use oodtool::Alpha;
 use oodtool_onnx::{Dim, Graph};
@@ -386,6 +387,7 @@ fn main() {
                 );
             }
         }
+        lookahead(&open(), &states, alpha, name);
         let shared = open();
         let rates: Vec<String> = [1, 2, 4]
             .iter()
@@ -399,6 +401,44 @@ fn main() {
         println!(
             "  {name:<8} K = 16, one shared filter: {}",
             rates.join(", ")
+        );
+    }
+}
+
+/// The filter over an imagined rollout at K = 16 (H = 5 and 10, held
+/// control) against the one-step filter, calls alternating so that both
+/// see the same load.
+fn lookahead(filter: &Filter, states: &Data, alpha: Alpha, name: &str) {
+    let k = 16;
+    let step = |c: usize, horizon: usize| {
+        let s = c % states.n;
+        let (z, u) = (
+            &states.z[s * DZ..(s + 1) * DZ],
+            &states.u[s * DU..(s + 1) * DU],
+        );
+        let cands = Candidates::Uniform { k, seed: c as u64 };
+        let t0 = Instant::now();
+        if horizon == 1 {
+            filter.filter(z, u, &cands, alpha).unwrap();
+        } else {
+            let ahead = Lookahead::new(horizon, Rollout::Held).unwrap();
+            filter.filter_ahead(z, u, &cands, alpha, ahead).unwrap();
+        }
+        t0.elapsed().as_secs_f64()
+    };
+    for horizon in [5usize, 10] {
+        let (mut one, mut ahead) = (Vec::new(), Vec::new());
+        for c in 0..CALLS {
+            one.push(step(c, 1));
+            ahead.push(step(c, horizon));
+        }
+        let (lo, hi) = ratio_interval(&ahead, &one);
+        println!(
+            "  {name:<8} K = 16, lookahead H = {horizon:>2}: median {:>8.1} us  p99 {:>8.1} us  | one-step median {:>8.1} us  ratio {:.2} [{lo:.2}, {hi:.2}]",
+            quantile(&ahead, 0.5) * 1e6,
+            quantile(&ahead, 0.99) * 1e6,
+            quantile(&one, 0.5) * 1e6,
+            quantile(&ahead, 0.5) / quantile(&one, 0.5),
         );
     }
 }

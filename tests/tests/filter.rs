@@ -592,3 +592,156 @@ fn a_filter_that_could_never_reject_is_refused_unless_allowed() {
         "tau = +inf keeps everything: why it takes a flag"
     );
 }
+
+/// The kNN score written out: the mean distance from z_pred to its k
+/// nearest training successors.
+fn knn_brute(reference: Vec<f32>, dz: usize, k: usize) -> impl Fn(&[f32]) -> f32 {
+    move |zp: &[f32]| {
+        if zp.iter().any(|v| !v.is_finite()) {
+            return f32::INFINITY;
+        }
+        let mut d: Vec<f64> = reference
+            .chunks(dz)
+            .map(|r| {
+                r.iter()
+                    .zip(zp)
+                    .map(|(a, b)| f64::from(a - b).powi(2))
+                    .sum::<f64>()
+            })
+            .collect();
+        d.sort_by(f64::total_cmp);
+        (d[..k].iter().map(|x| x.sqrt()).sum::<f64>() / k as f64) as f32
+    }
+}
+
+#[test]
+fn the_lookahead_filter_scores_each_rollout_by_its_worst_transition() {
+    use oodtool::filter::{Lookahead, Rollout};
+    /// One step of the dynamics.
+    type Step<'a> = dyn FnMut(&[f32], &[f32]) -> Vec<f32> + 'a;
+    let (train, cal, test) = kept_out();
+    let dirs = [profile_dir()];
+    let k = 5;
+    let f = fitted_filter_on(
+        "mlp",
+        "knn",
+        &format!("{{\"k\": {k}}}"),
+        &dirs,
+        &[0.1],
+        &train,
+        &cal,
+    );
+    let (dz, du) = (train.dz, train.du);
+    let score = knn_brute(train.z_pred.clone(), dz, k);
+    let tau = f.threshold(alpha()).unwrap().tau;
+    let mut bundle = Bundle::open(&model_fixture("mlp"), BundleOptions::default()).unwrap();
+    let mut step = |z: &[f32], u: &[f32]| bundle.predict(1, z, u).unwrap();
+    let controls: Vec<f32> = (0..6)
+        .flat_map(|i| [-0.9 + 0.35 * i as f32, 0.4 - 0.15 * i as f32])
+        .collect();
+    let close =
+        |a: f32, b: f32| (a.is_infinite() && a == b) || (a - b).abs() <= 1e-4 * (1.0 + b.abs());
+    for row in [0, 7, 19] {
+        let z = &test.z[row * dz..(row + 1) * dz];
+        let u_ref = &test.u[row * du..(row + 1) * du];
+        let cands = Candidates::Explicit(&controls);
+
+        // H = 1 is the one-step filter.
+        let one = f.filter(z, u_ref, &cands, alpha()).unwrap();
+        let ahead = f
+            .filter_ahead(
+                z,
+                u_ref,
+                &cands,
+                alpha(),
+                Lookahead::new(1, Rollout::Held).unwrap(),
+            )
+            .unwrap();
+        assert_eq!(
+            (ahead.choice, ahead.best_candidate),
+            (one.choice, one.best_candidate)
+        );
+        assert!(close(ahead.reference_score, one.reference_score));
+
+        // Held for 3 steps: the worst of three transitions, control by control.
+        let held = |u: &[f32], step: &mut Step| {
+            let mut zt = z.to_vec();
+            let mut worst = f32::NEG_INFINITY;
+            for _ in 0..3 {
+                zt = step(&zt, u);
+                worst = worst.max(score(&zt));
+            }
+            worst
+        };
+        let d = f
+            .filter_ahead(
+                z,
+                u_ref,
+                &cands,
+                alpha(),
+                Lookahead::new(3, Rollout::Held).unwrap(),
+            )
+            .unwrap();
+        assert!(close(d.reference_score, held(u_ref, &mut step)));
+        let brute: Vec<f32> = controls.chunks(du).map(|u| held(u, &mut step)).collect();
+        for (got, want) in d.candidate_scores.iter().zip(&brute) {
+            assert!(close(*got, *want), "{got} vs {want}");
+        }
+        let (rejected, best, all_ood) = brute_decision(held(u_ref, &mut step), &brute, tau);
+        assert_eq!(
+            (d.reference_rejected, d.best_candidate, d.all_ood),
+            (rejected, best, all_ood)
+        );
+
+        // Least-OOD for 2 steps: the first transition, then the best candidate's.
+        let least = |u: &[f32], step: &mut Step| {
+            let z1 = step(z, u);
+            let next = controls
+                .chunks(du)
+                .map(|c| score(&step(&z1, c)))
+                .fold(f32::INFINITY, f32::min);
+            score(&z1).max(next)
+        };
+        let d = f
+            .filter_ahead(
+                z,
+                u_ref,
+                &cands,
+                alpha(),
+                Lookahead::new(2, Rollout::LeastOod).unwrap(),
+            )
+            .unwrap();
+        assert!(close(d.reference_score, least(u_ref, &mut step)));
+        for (got, u) in d.candidate_scores.iter().zip(controls.chunks(du)) {
+            assert!(close(*got, least(u, &mut step)));
+        }
+    }
+    // A NaN reference has no rollout: it fails closed.
+    let z = &test.z[..dz];
+    let d = f
+        .filter_ahead(
+            z,
+            &[f32::NAN, 0.0],
+            &Candidates::Explicit(&controls),
+            alpha(),
+            Lookahead::new(4, Rollout::Held).unwrap(),
+        )
+        .unwrap();
+    assert!(d.reference_rejected && d.reference_score.is_infinite());
+    // Horizons are capped.
+    assert!(Lookahead::new(0, Rollout::Held).is_err());
+    assert!(Lookahead::new(oodtool::filter::MAX_HORIZON + 1, Rollout::Held).is_err());
+    let bad = Lookahead {
+        horizon: 1000,
+        rollout: Rollout::Held,
+    };
+    assert!(f
+        .filter_ahead(
+            z,
+            &test.u[..du],
+            &Candidates::Explicit(&controls),
+            alpha(),
+            bad
+        )
+        .is_err());
+}

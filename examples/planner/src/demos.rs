@@ -18,8 +18,8 @@ use oodtool_sdk::Transitions;
 #[derive(Default)]
 pub struct Latents {
     pub n: usize,
-    z: Vec<f32>,
-    u: Vec<f32>,
+    pub z: Vec<f32>,
+    pub u: Vec<f32>,
     z_pred: Vec<f32>,
 }
 

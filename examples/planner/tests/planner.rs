@@ -35,3 +35,81 @@ fn one_short_episode_runs_and_prints_the_summary() {
     assert!(stdout.contains("  episode 0: "), "{stdout}");
     assert!(stdout.contains("rejected"), "{stdout}");
 }
+
+#[test]
+fn the_table_writes_a_trace_per_configuration_and_says_where_trials_were_lost() {
+    let exe = Path::new(env!("CARGO_BIN_EXE_planner"));
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let trace = tempfile::tempdir().unwrap();
+    let out = Command::new(exe)
+        .current_dir(&root)
+        .args([
+            "table",
+            "--models",
+            "models/dubins/vanilla",
+            "--surrogates",
+            "knn",
+            "--trials",
+            "6",
+            "--demos",
+            "20",
+            "--lever",
+            "h=3,set=bounds",
+            "--trace",
+        ])
+        .arg(trace.path())
+        .output()
+        .expect("run the planner");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for row in [
+        "unfiltered",
+        "oracle ",
+        "expert on top",
+        "oracle K=16 sampled",
+        "knn K=16 ",
+        "knn K=16 h=3,set=bounds",
+    ] {
+        assert!(
+            stdout.contains(&format!("vanilla      {row}")),
+            "{row}: {stdout}"
+        );
+    }
+    assert!(
+        stdout.contains("where the failed trials were lost"),
+        "{stdout}"
+    );
+    for stem in [
+        "vanilla__oracle",
+        "vanilla__knn_K_16",
+        "vanilla__knn_K_16_h_3_set_bounds",
+    ] {
+        let csv = std::fs::read_to_string(trace.path().join(format!("{stem}.csv"))).unwrap();
+        let mut lines = csv.lines();
+        assert!(lines
+            .next()
+            .unwrap()
+            .starts_with("trial_seed,step,x,y,theta,u_ref,rejected"));
+        assert!(lines.count() >= 6, "{stem}: a step per line");
+        let png = std::fs::read(trace.path().join(format!("{stem}.png"))).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
+    // A bad lever is refused before anything runs.
+    let out = Command::new(exe)
+        .current_dir(&root)
+        .args([
+            "table",
+            "--models",
+            "models/dubins/vanilla",
+            "--lever",
+            "h=0",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("horizon"));
+}

@@ -37,6 +37,8 @@ pub struct FilterConfig {
     pub alpha: Alpha,
     pub horizon: usize,
     pub rollout: Rollout,
+    /// Support groups with a tau of their own (0: one tau for all).
+    pub groups: usize,
     /// The lever's spec, empty for the base configuration.
     pub label: String,
 }
@@ -49,6 +51,7 @@ impl FilterConfig {
             alpha,
             horizon,
             rollout: Rollout::Held,
+            groups: 0,
             label: String::new(),
         }
     }
@@ -83,8 +86,13 @@ impl FilterConfig {
                         _ => bail!("lever `{spec}`: rollout is held or least, not {value}"),
                     }
                 }
+                "groups" => {
+                    c.groups = value
+                        .parse()
+                        .with_context(|| format!("lever `{spec}`: groups"))?
+                }
                 "set" => c.set = parse_set(value).with_context(|| format!("lever `{spec}`"))?,
-                _ => bail!("lever `{spec}`: unknown key {key} (k, alpha, h, rollout, set)"),
+                _ => bail!("lever `{spec}`: unknown key {key} (k, alpha, h, rollout, set, groups)"),
             }
         }
         c.check()?;
@@ -97,6 +105,9 @@ impl FilterConfig {
             bail!("K must lie in 1..={MAX_K}, not {}", self.k);
         }
         Lookahead::new(self.horizon, self.rollout)?;
+        if self.groups > 64 || (self.groups > 0 && self.horizon > 1) {
+            bail!("groups must lie in 0..=64, with a horizon of 1");
+        }
         Ok(())
     }
 

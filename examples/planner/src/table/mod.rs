@@ -19,6 +19,7 @@
 
 mod compare;
 mod config;
+mod mondrian;
 mod oracle;
 mod run;
 mod trace;
@@ -161,7 +162,7 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
             .file_name()
             .map(|f| f.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let (filters, surrogates) = match &args.detector {
+        let (filters, surrogates, calibration) = match &args.detector {
             Some(detector) => {
                 let f = Filter::open(&path, detector, &options)
                     .with_context(|| format!("opening the detector {}", detector.display()))?;
@@ -178,12 +179,13 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
                             .tau
                     );
                 }
-                (vec![f], vec![plugin])
+                (vec![f], vec![plugin], None)
             }
-            None => (
-                fit_each(&path, &name, args, renderer, plugin_dir, &alphas, &options)?,
-                args.surrogates.clone(),
-            ),
+            None => {
+                let (filters, calibration) =
+                    fit_each(&path, &name, args, renderer, plugin_dir, &alphas, &options)?;
+                (filters, args.surrogates.clone(), Some(calibration))
+            }
         };
         let judges: Vec<&Filter> = filters.iter().collect();
         let mut push =
@@ -216,9 +218,22 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
             for config in &configs {
                 let row = config.name(s);
                 eprintln!("{name}: {row}");
+                let groups = match (config.groups, &calibration) {
+                    (0, _) => None,
+                    (_, None) => anyhow::bail!("groups= needs the in-memory fit, not --detector"),
+                    (bins, Some(cal)) => {
+                        let g = mondrian::Groups::build(f, cal, bins, config.alpha)?;
+                        eprintln!(
+                            "  support groups: tau {:?} over {:?} calibration rows",
+                            g.taus, g.counts
+                        );
+                        Some(g)
+                    }
+                };
                 let policy = Policy::Filter {
                     filter: f,
                     config: config.clone(),
+                    groups: groups.as_ref(),
                 };
                 let outcome = run::run(&policy, &[f], renderer, &protocol, judge_alpha)?;
                 push(row, Some(s.clone()), outcome)?;
@@ -243,7 +258,7 @@ fn fit_each(
     plugin_dir: &std::path::Path,
     alphas: &[Alpha],
     options: &FilterOptions,
-) -> Result<Vec<Filter>> {
+) -> Result<(Vec<Filter>, crate::demos::Latents)> {
     let mut bundle = Bundle::open(path, BundleOptions::default())
         .with_context(|| format!("opening {}", path.display()))?;
     eprintln!("{name}: encoding {} demonstration episodes", args.demos);
@@ -264,7 +279,7 @@ fn fit_each(
             options,
         )?);
     }
-    Ok(filters)
+    Ok((filters, calibration))
 }
 
 fn print_table(rows: &[Row], surrogates: &[String]) {

@@ -14,6 +14,7 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 
 use super::config::FilterConfig;
+use super::mondrian::Groups;
 use super::oracle::{escape_margin, grid, oracle, ExpertOnTop, ORACLE_GRID};
 use super::trace::{Step, Trial};
 
@@ -53,6 +54,7 @@ pub enum Policy<'a> {
     Filter {
         filter: &'a Filter,
         config: FilterConfig,
+        groups: Option<&'a Groups>,
     },
 }
 
@@ -79,6 +81,11 @@ fn start(seed: u64) -> State {
     }
 }
 
+/// The reference policy's own generator for a trial.
+fn reference_rng(seed: u64) -> StdRng {
+    StdRng::seed_from_u64(seed ^ 0x0005_eed0_f7e5)
+}
+
 /// Runs every trial of one configuration; `judges` score each executed
 /// transition (one filter per surrogate on the same model).
 pub fn run(
@@ -102,7 +109,7 @@ pub fn run(
         }
         let seed = protocol.seed + trial as u64;
         let mut state = start(seed);
-        let mut reference_rng = StdRng::seed_from_u64(seed ^ 0x0005_eed0_f7e5);
+        let mut reference_rng = reference_rng(seed);
         let mut expert_rng = StdRng::seed_from_u64(seed ^ 0x00e7_9e57);
         let mut reference = RandomSteering::default();
         let mut expert = ExpertOnTop::default();
@@ -157,11 +164,15 @@ pub fn run(
                     s.rejected = took_over;
                     s.executed = u as f32;
                 }
-                Policy::Filter { filter, config } => {
+                Policy::Filter {
+                    filter,
+                    config,
+                    groups,
+                } => {
                     let explicit = config.candidates(&control, u_ref, cand_seed);
                     let candidates = config.library_candidates(&explicit, cand_seed);
                     let t0 = Instant::now();
-                    let d = if config.horizon == 1 {
+                    let mut d = if config.horizon == 1 {
                         filter.filter(&zs[0], &[u_ref], &candidates, config.alpha)?
                     } else {
                         filter.filter_ahead(
@@ -172,6 +183,19 @@ pub fn run(
                             config.lookahead(),
                         )?
                     };
+                    if let Some(g) = groups {
+                        let tau = g.tau(filter, &zs[0], config.alpha)?;
+                        // NaN counts as OOD, as in the library.
+                        let ood = |s: f32| s.is_nan() || s > tau;
+                        d.tau = tau;
+                        d.reference_rejected = ood(d.reference_score);
+                        d.all_ood = d.candidate_scores.iter().all(|s| ood(*s));
+                        d.control = if d.reference_rejected {
+                            vec![d.candidates[d.best_candidate]]
+                        } else {
+                            vec![u_ref]
+                        };
+                    }
                     out.latency.push(t0.elapsed().as_secs_f64());
                     s.rejected = d.reference_rejected;
                     s.score = d.reference_score;
@@ -208,4 +232,57 @@ pub fn run(
         out.trials.push(record);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The protocol's trials with the simulator alone: the share `policy`
+    /// keeps out of the disk.
+    fn saved(mut policy: impl FnMut(u64, usize, State, f64) -> f64) -> f64 {
+        let mut safe = 0;
+        for seed in 0..200 {
+            let mut state = start(seed);
+            let mut rng = reference_rng(seed);
+            let mut reference = RandomSteering::default();
+            let mut ok = true;
+            for step in 0..64 {
+                let u_ref = reference.act(&mut rng);
+                state = state.step(policy(seed, step, state, u_ref));
+                if state.is_unsafe() {
+                    ok = false;
+                    break;
+                }
+                if !render::in_view(&state) {
+                    break;
+                }
+            }
+            safe += usize::from(ok);
+        }
+        safe as f64 / 200.0
+    }
+
+    #[test]
+    fn the_oracle_saves_the_protocol_s_trials_and_k_samples_do_not() {
+        let choices = grid(ORACLE_GRID);
+        let full = saved(|_, _, s, u| oracle(s, u, &choices).control);
+        assert!(full >= 0.95, "{full}");
+        let control = oodtool::world_model::manifest::Control {
+            dim: 1,
+            low: vec![-1.25],
+            high: vec![1.25],
+            discrete: None,
+        };
+        let sampled = saved(|seed, step, s, u| {
+            let c: Vec<f64> = uniform(&control, 16, (seed << 32) | step as u64, 0)
+                .into_iter()
+                .map(f64::from)
+                .collect();
+            oracle(s, u, &c).control
+        });
+        assert!(sampled < 0.7, "{sampled}");
+        let unfiltered = saved(|_, _, _, u| u);
+        assert!(unfiltered < 0.3, "{unfiltered}");
+    }
 }
