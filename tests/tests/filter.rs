@@ -198,21 +198,8 @@ fn knn_decisions_equal_brute_force() {
         &train,
         &cal,
     );
-    let reference = train.z_pred.clone();
-    let dz = train.dz;
-    let mut score = |_: &[f32], _: &[f32], zp: &[f32]| {
-        let mut d: Vec<f64> = reference
-            .chunks(dz)
-            .map(|r| {
-                r.iter()
-                    .zip(zp)
-                    .map(|(a, b)| f64::from(a - b).powi(2))
-                    .sum::<f64>()
-            })
-            .collect();
-        d.sort_by(f64::total_cmp);
-        (d[..k].iter().map(|x| x.sqrt()).sum::<f64>() / k as f64) as f32
-    };
+    let brute = knn_brute(train.z_pred.clone(), train.dz, k);
+    let mut score = |_: &[f32], _: &[f32], zp: &[f32]| brute(zp);
     cases(&f, &test, &mut score);
 }
 
