@@ -718,6 +718,18 @@ fn the_lookahead_filter_scores_each_rollout_by_its_worst_transition() {
     // Horizons are capped.
     assert!(Lookahead::new(0, Rollout::Held).is_err());
     assert!(Lookahead::new(oodtool::filter::MAX_HORIZON + 1, Rollout::Held).is_err());
+    // So is the work one least-OOD step may take.
+    let many = vec![0.0f32; 2 * 300];
+    let e = f
+        .filter_ahead(
+            z,
+            &test.u[..du],
+            &Candidates::Explicit(&many),
+            alpha(),
+            Lookahead::new(2, Rollout::LeastOod).unwrap(),
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("at most 65536"), "{e}");
     let bad = Lookahead {
         horizon: 1000,
         rollout: Rollout::Held,

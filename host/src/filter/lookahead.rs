@@ -18,6 +18,10 @@ use crate::{Error, Result};
 /// The longest rollout a filter call imagines.
 pub const MAX_HORIZON: usize = 64;
 
+/// The most transitions one imagined step may run: a least-OOD rollout runs
+/// (K + 1) K of them, which a large explicit set would make unbounded.
+pub const MAX_STEP_ROWS: usize = 1 << 16;
+
 /// How an imagined rollout continues after its first control.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rollout {
@@ -72,6 +76,15 @@ impl Filter {
             return Err(Error::Usage(
                 "the filter needs at least one candidate control".into(),
             ));
+        }
+        let per_step = match lookahead.rollout {
+            Rollout::Held => k + 1,
+            Rollout::LeastOod => (k + 1).saturating_mul(k),
+        };
+        if per_step > MAX_STEP_ROWS {
+            return Err(Error::Usage(format!(
+                "{k} candidates make {per_step} transitions an imagined step; at most {MAX_STEP_ROWS}"
+            )));
         }
         // Rollout 0 starts with the reference, rollout j > 0 with candidate j - 1.
         let mut first = Vec::with_capacity((k + 1) * du);
