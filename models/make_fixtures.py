@@ -1,6 +1,8 @@
 """Build the small ONNX bundles under models/fixtures/ that the Rust tests use.
 
-    python models/make_fixtures.py
+    python models/make_fixtures.py [NAME ...]
+
+(names build only those bundles, e.g. `action_rmsnorm`, leaving the others as committed)
 
 - linear: z = W obs, z' = A z + B u, so ||J_u F||_F^2 = ||B||_F^2 exactly;
 - noisy:  the linear model as a Gaussian prior with std 0.1 (1 + |u_0|);
@@ -18,11 +20,19 @@
           separate tensors, with observe, imagine and JVP graphs;
 - curved: z' = A z + RMSNorm(W u) B, DreamerV3's Linear-then-RMSNorm action
           embedding, sharply curved near u = 0, with controls near 0: finite
-          differences at the default step disagree with the right JVP, and
-          agree at half the step (`obs.npz` only);
+          differences at the default step disagree with the right JVP by their
+          h^2 term, which the extrapolation from h and 2h cancels (`obs.npz` only);
 - rssm_sparse: the same with 8 groups of 16 classes and a peaked prior, so
           that most one-hot dimensions never change over its observations
-          (`obs.npz` only: 120 episodes of 20 steps).
+          (`obs.npz` only: 120 episodes of 20 steps);
+- action_rmsnorm: a small RSSM (Dz 16) whose GRU takes the control through
+          a zero-bias Linear and RMSNorm, with controls often on an axis, so
+          that one basis direction's tangent is tiny and its f32 finite
+          differences are mostly round-off; its JVP graph is checked against
+          jacfwd (its README.md gives the largest difference);
+- action_rmsnorm_x3, action_rmsnorm_x1_05, action_rmsnorm_clipped: its
+          dynamics with a wrong JVP graph (the tangent times 3, times 1.05,
+          and the derivative of the dynamics with u clipped to [-1, 1]).
 
 Each bundle gets `reference.npz`: an observation set (obs, u, episode, and a
 pass-through `group`) and the latents, predictions and control Jacobians JAX
@@ -208,16 +218,19 @@ def fixed_batch():
 DETER, GROUPS, CLASSES, UNIMIX = 16, 4, 4, 0.01
 
 
-def rssm_functions(key, deter, groups, classes, obs_dim=OBS, du=DU, hidden=32, peak=0.0, unimix=UNIMIX):
+def rssm_functions(key, deter, groups, classes, obs_dim=OBS, du=DU, hidden=32, peak=0.0, unimix=UNIMIX, embed=None):
     """A DreamerV3-style RSSM with random weights: GRU core, categorical stochastic latent with unimix and a one-hot
     mode. Returns (observe, imagine, imagine_diff) as `export_recurrent_bundle` takes them.
 
     `peak` > 0 biases the logits of class c of every group by -peak * c / (classes - 1), so that the first classes
     win nearly always and the last almost never: a model in which most one-hot dimensions are constant over its
     observations, as in a trained DreamerV3 latent.
+
+    `embed`, a pair (function of u, its output width), feeds the GRU the embedded control instead of u itself.
     """
+    embed_u, embed_width = embed if embed is not None else (None, du)
     k = jax.random.split(key, 6)
-    gin = groups * classes + du
+    gin = groups * classes + embed_width
     gru_x = dense(k[0], gin, 3 * deter)
     gru_h = dense(k[1], deter, 3 * deter)
     post1, post2 = dense(k[2], deter + obs_dim, hidden), dense(k[3], hidden, groups * classes, 3.0)
@@ -244,6 +257,8 @@ def rssm_functions(key, deter, groups, classes, obs_dim=OBS, du=DU, hidden=32, p
         return jax.nn.one_hot(jnp.argmax(p, axis=-1), classes, dtype=jnp.float32)
 
     def step(d, stoch, u):
+        if embed_u is not None:
+            u = embed_u(u)
         return gru(d, jnp.concatenate([stoch.reshape(-1, groups * classes), u], axis=-1))
 
     def prior(d):
@@ -273,13 +288,17 @@ def rssm():
     export_recurrent_bundle(out, observe=observe, imagine=imagine, imagine_diff=imagine_diff, obs_shape=(OBS,),
                             deter=DETER, stoch=(GROUPS, CLASSES), du=DU, u_low=[-1, -1], u_high=[1, 1])
 
-    # Reference: the posterior run step by step, state reset to zeros at each
-    # episode start (u_prev too), latents flattened deter first.
-    obs_set = observations(3)
+    recurrent_reference(out, observe, imagine, imagine_diff, observations(3), DETER, GROUPS, CLASSES)
+
+
+def recurrent_reference(out, observe, imagine, imagine_diff, obs_set, deter, groups, classes):
+    """Writes `obs.npz` and `reference.npz`: the posterior run step by step, state reset to zeros at each episode
+    start (u_prev too), latents flattened deter first, and JAX's control Jacobians of (deter, probs) at them.
+    Returns the reference rows (z, u) and those Jacobians."""
     obs, u_all, ep = obs_set["obs"], obs_set["u"], obs_set["episode"]
     n = len(ep)
-    zs = np.zeros((n, DETER + GROUPS * CLASSES), np.float32)
-    d, s, up = np.zeros((1, DETER), np.float32), np.zeros((1, GROUPS, CLASSES), np.float32), np.zeros((1, DU), np.float32)
+    zs = np.zeros((n, deter + groups * classes), np.float32)
+    d, s, up = np.zeros((1, deter), np.float32), np.zeros((1, groups, classes), np.float32), np.zeros((1, DU), np.float32)
     for i in range(n):
         if i == 0 or ep[i] != ep[i - 1]:
             d, s, up = d * 0, s * 0, up * 0
@@ -288,18 +307,19 @@ def rssm():
         up = u_all[i:i + 1]
     idx, _ = transition_rows(ep)
     z_t = zs[idx]
-    dn, sn, _ = imagine(jnp.asarray(z_t[:, :DETER]), jnp.asarray(z_t[:, DETER:].reshape(-1, GROUPS, CLASSES)),
+    dn, sn, _ = imagine(jnp.asarray(z_t[:, :deter]), jnp.asarray(z_t[:, deter:].reshape(-1, groups, classes)),
                         jnp.asarray(u_all[idx]))
     z_pred = np.concatenate([np.asarray(dn), np.asarray(sn).reshape(len(idx), -1)], axis=1)
 
     def diff_flat(zz, uu):
-        dd, pp = imagine_diff(zz[None, :DETER], zz[None, DETER:].reshape(1, GROUPS, CLASSES), uu[None])
+        dd, pp = imagine_diff(zz[None, :deter], zz[None, deter:].reshape(1, groups, classes), uu[None])
         return jnp.concatenate([dd[0], pp[0].reshape(-1)])
 
     jac = np.asarray(jax.vmap(jax.jacfwd(diff_flat, argnums=1))(jnp.asarray(z_t), jnp.asarray(u_all[idx])))
     np.savez(os.path.join(out, "obs.npz"), **obs_set)
     np.savez(os.path.join(out, "reference.npz"), z=z_t, u=u_all[idx], z_pred=z_pred, z_next=zs[idx + 1],
              episode=ep[idx], jac_norm2=(jac ** 2).sum(axis=(1, 2)).astype(np.float32))
+    return z_t, u_all[idx], jac
 
 
 def curved():
@@ -307,8 +327,9 @@ def curved():
 
     With eps 3e-3 and controls within +-0.02, central differences at `--check-jvp`'s default step (2e-3) disagree
     with the exact JVP beyond the default tolerance 1e-3 on about half of the samples (up to 1.4e-3), and agree
-    within 4e-4 at half that step (in float64): false alarms that the step halving clears. At 4x the step, the disagreement holds
-    at half of it too.
+    within 4e-4 at half that step (in float64): an h^2 term, which the check's extrapolation from h and 2h cancels.
+    At 4x the step the differences at h, 2h and 4h no longer shrink as h^2, and the check calls most samples
+    inconclusive.
     """
     k = jax.random.split(jax.random.PRNGKey(7), 4)
     dz, width, eps = 4, 4, 3e-3
@@ -341,15 +362,132 @@ def rssm_sparse():
     np.savez(os.path.join(out, "obs.npz"), **observations(6, episodes=120, steps=20))
 
 
+ACTION_BOUND, ACTION_EPS, ACTION_WIDTH = 1.5, 1e-4, 8
+
+
+def action_rmsnorm_functions():
+    """A small RSSM (deter 8, 2 x 4 classes: Dz 16) whose GRU takes the control through DreamerV3's action
+    embedding, a zero-bias Linear and then RMSNorm (eps 1e-4). RMSNorm is all but scale-invariant, so J_u F is all
+    but zero along u itself: a control on an axis has a basis direction whose tangent is about 1e-4 of the other."""
+    k_embed, k_rssm = jax.random.split(jax.random.PRNGKey(11))
+    w = jax.random.normal(k_embed, (DU, ACTION_WIDTH), jnp.float32) / np.sqrt(DU)
+
+    def embed(u):
+        x = u @ w
+        return x / jnp.sqrt(jnp.mean(x * x, axis=-1, keepdims=True) + ACTION_EPS)
+
+    return rssm_functions(k_rssm, 8, 2, 4, embed=(embed, ACTION_WIDTH))
+
+
+def action_observations():
+    """24 episodes of 15 steps with controls in +-1.5, a third of them moving u_0 alone and a third u_1 alone (the
+    other control at 0): steering only, or throttle only."""
+    obs_set = observations(9, episodes=24, steps=15)
+    rng = np.random.default_rng(9)
+    n = len(obs_set["episode"])
+    u = rng.uniform(-ACTION_BOUND, ACTION_BOUND, size=(n, DU)).astype(np.float32)
+    alone = rng.integers(0, 3, size=n)
+    u[alone == 1, 1] = 0.0
+    u[alone == 2, 0] = 0.0
+    obs_set["u"] = u
+    return obs_set
+
+
+def _recurrent_graph_names():
+    return (["deter", "stoch", "u", "v"], ["deter_next", "stoch_probs_next", "jvp_deter", "jvp_stoch_probs"])
+
+
+def _jvp_against_jacfwd(out, z, u, jac, deter, groups, classes):
+    """The largest |J v - jacfwd| over the reference rows and the control basis, the JVP graph run in ONNX Runtime."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(os.path.join(out, "jvp.onnx"), providers=["CPUExecutionProvider"])
+    names, outputs = _recurrent_graph_names()
+    worst = 0.0
+    for j in range(DU):
+        v = np.zeros_like(u)
+        v[:, j] = 1.0
+        feed = dict(zip(names, [z[:, :deter], z[:, deter:].reshape(-1, groups, classes), u, v]))
+        _, _, td, tp = session.run(outputs, feed)
+        t = np.concatenate([td, tp.reshape(len(u), -1)], axis=1)
+        worst = max(worst, float(np.max(np.abs(t - jac[:, :, j]))))
+    return worst
+
+
+def action_rmsnorm():
+    """`action_rmsnorm`, with its JVP graph checked against jacfwd, and three bundles with the same dynamics and a
+    wrong JVP graph: the tangent times 3 (`action_rmsnorm_x3`), times 1.05 (`action_rmsnorm_x1_05`), and the
+    derivative of the dynamics with the control clipped to [-1, 1] (`action_rmsnorm_clipped`: right within |u| <= 1,
+    zero along a clipped axis and taken at the clipped control outside), each with the right primal outputs."""
+    from oodtool_export import _jvp_of_two, _save
+
+    deter, groups, classes = 8, 2, 4
+    observe, imagine, imagine_diff = action_rmsnorm_functions()
+    out = os.path.join(OUT, "action_rmsnorm")
+    export_recurrent_bundle(out, observe=observe, imagine=imagine, imagine_diff=imagine_diff, obs_shape=(OBS,),
+                            deter=deter, stoch=(groups, classes), du=DU, u_low=[-ACTION_BOUND] * DU,
+                            u_high=[ACTION_BOUND] * DU)
+    z, u, jac = recurrent_reference(out, observe, imagine, imagine_diff, action_observations(), deter, groups,
+                                    classes)
+    worst = _jvp_against_jacfwd(out, z, u, jac, deter, groups, classes)
+    assert worst < 1e-5, f"action_rmsnorm: the JVP graph differs from jacfwd by {worst:.3g}"
+    small = np.sort(np.linalg.norm(jac, axis=1).min(axis=1))
+    with open(os.path.join(out, "README.md"), "w") as f:
+        f.write(
+            "# action_rmsnorm\n\n"
+            "Written by `models/make_fixtures.py action_rmsnorm` (`action_rmsnorm_functions` there): an RSSM whose GRU\n"
+            "takes the control through a zero-bias Linear and RMSNorm (eps 1e-4), with controls in +-1.5, a third of\n"
+            "them on each axis. On the reference rows (`reference.npz`) its JVP graph, run in ONNX Runtime, differs\n"
+            f"from JAX's `jacfwd` by at most {worst:.1e} (absolute, over the {len(u)} rows and both basis directions).\n"
+            f"The smaller of the two tangents ||J_u F e_j|| is below 1e-3 on {int((small < 1e-3).sum())} rows\n"
+            f"(smallest {small[0]:.1e}); the larger is {np.linalg.norm(jac, axis=1).max(axis=1).min():.2f} or more.\n")
+
+    right = _jvp_of_two(imagine_diff)
+    clipped = _jvp_of_two(lambda d, s, uu: imagine_diff(d, s, jnp.clip(uu, -1.0, 1.0)))
+
+    def scaled(k):
+        def jvp(d, s, uu, v):
+            a, b, ta, tb = right(d, s, uu, v)
+            return a, b, k * ta, k * tb
+
+        return jvp
+
+    def clipped_jvp(d, s, uu, v):
+        a, b = imagine_diff(d, s, uu)
+        _, _, ta, tb = clipped(d, s, uu, v)
+        return a, b, ta, tb
+
+    names, outputs = _recurrent_graph_names()
+    specs = [("B", deter), ("B", groups, classes), ("B", DU), ("B", DU)]
+    for name, fn in (("action_rmsnorm_x3", scaled(3.0)), ("action_rmsnorm_x1_05", scaled(1.05)),
+                     ("action_rmsnorm_clipped", clipped_jvp)):
+        variant = os.path.join(OUT, name)
+        os.makedirs(variant, exist_ok=True)
+        for f in ("observe.onnx", "imagine.onnx", "obs.npz"):
+            shutil.copy(os.path.join(out, f), os.path.join(variant, f))
+        with open(os.path.join(out, "bundle.json")) as f:
+            manifest = json.load(f)
+        manifest["name"] = name
+        with open(os.path.join(variant, "bundle.json"), "w") as f:
+            json.dump(manifest, f, indent=2)
+            f.write("\n")
+        _save(fn, specs, names, outputs, os.path.join(variant, "jvp.onnx"))
+
+
+BUILDERS = {
+    "linear": linear, "noisy": noisy, "mlp": mlp, "lying": lying, "impostor": impostor, "mirrored": mirrored,
+    "fixed_batch": fixed_batch, "rssm": rssm, "rssm_sparse": rssm_sparse, "curved": curved,
+    "action_rmsnorm": action_rmsnorm,
+}
+
+
 if __name__ == "__main__":
-    linear()
-    noisy()
-    mlp()
-    lying()
-    impostor()
-    mirrored()
-    fixed_batch()
-    rssm()
-    rssm_sparse()
-    curved()
+    import sys
+
+    # Names build only those bundles, so that adding one leaves the committed others untouched.
+    unknown = [a for a in sys.argv[1:] if a not in BUILDERS]
+    if unknown:
+        sys.exit(f"unknown fixture(s) {unknown}; known: {', '.join(BUILDERS)}")
+    for name in sys.argv[1:] or BUILDERS:
+        BUILDERS[name]()
     print("wrote", ", ".join(sorted(os.listdir(OUT))), "under", OUT)

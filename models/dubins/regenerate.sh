@@ -76,15 +76,9 @@ for variant in vanilla regularized lam10_zu4 rssm_long rssm_long_deter_lam30_g0.
   run=$variant
   [ "$variant" = rssm_long ] && run=rssm_long_deter_lam30_g0.48
   g=$("$PY" -c "import json; r = json.load(open('models/dubins/runs/${run}_seed0.json')); print(r['g'] or r['g_reference']['g'])")
-  # The finite differences run the float32 dynamics with a step of 1e-3 of the control range: their
-  # round-off is ~1e-3 to 1e-2 of a norm this small, so the JVP check gets a 2% tolerance (the JVP graph
-  # itself matches jax.jvp to ~1e-7, see the run JSON's export check). The recurrent dynamics (a GRU
-  # step) round off more: on the vanilla twin's smallest tangents the largest relative error read 3.0e-2
-  # at a step of 1e-3, 1.1e-2 at 4e-3 and 3.6e-3 at 1e-2 (falling with the step, so round-off, not a
-  # wrong derivative), so they are checked at 1e-2.
-  step=0.001
-  [[ "$variant" == rssm* ]] && step=0.01
+  # The check at its defaults: the round-off of the float32 differences (up to 1.7e-2 relative on the
+  # recurrent models' smallest tangents at the default step) lies within the noise floor it allows for.
   target/debug/oodtool sensitivity --model "$b" --data "$OUT/enc_$variant.npz" --g "$g" --group near --check-jvp \
-    --tolerance 0.02 --fd-step "$step" --out "$OUT/sens_$variant.csv"
+    --out "$OUT/sens_$variant.csv"
 done
 echo "== regenerated in $(elapsed)"

@@ -1,7 +1,7 @@
 //! The committed Dubins world models (models/dubins/{vanilla,regularized,
 //! lam10_zu4} and the recurrent pair rssm_long{,_deter_lam30_g0.48})
 //! load in oodtool, encode a freshly generated test split, and pass the
-//! JVP-against-finite-differences check.
+//! JVP-against-finite-differences check at its defaults.
 
 use std::path::Path;
 use std::process::Command;
@@ -24,15 +24,7 @@ fn generate(dir: &Path) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
-/// The finite-difference step of the check, relative to the control range.
-const MARKOV_STEP: &str = "1e-3";
-/// A GRU step rounds off more than the Markov MLP: on the vanilla recurrent
-/// model's smallest tangents the largest relative error was 3.0e-2 at a step
-/// of 1e-3, 1.1e-2 at 4e-3 and 3.6e-3 at 1e-2 (falling as the step grows, so
-/// the round-off of the differences, not a wrong derivative).
-const RECURRENT_STEP: &str = "1e-2";
-
-fn check(variant: &str, fd_step: &str) {
+fn check(variant: &str) {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
     generate(&d.join("data"));
@@ -65,46 +57,42 @@ fn check(variant: &str, fd_step: &str) {
             "--group",
             "near",
             "--check-jvp",
-            // The latents are of unit scale and the control moves them little:
-            // f32 rounding over the finite-difference step alone is ~1e-3.
-            "--tolerance",
-            "1e-2",
-            "--fd-step",
-            fd_step,
             "--json",
         ],
     );
     assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
     let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert!(r["n"].as_u64().unwrap() > 100, "{r}");
-    assert_eq!(r["jvp_check"]["disagreeing"], 0, "{r}");
-    assert!(
-        r["jvp_check"]["max_relative_error"].as_f64().unwrap() < 1e-2,
-        "{r}"
-    );
+    let c = &r["jvp_check"];
+    assert_eq!(c["disagreeing"], 0, "{r}");
+    // The recurrent models' smallest tangents are off by up to 1.7e-2
+    // relative at this step, all of it f32 round-off: within a third of the
+    // noise floor the check allows for it, so none is even inconclusive.
+    assert_eq!(c["inconclusive"], 0, "{r}");
+    assert!(c["max_noise_multiple"].as_f64().unwrap() < 0.5, "{r}");
 }
 
 #[test]
 fn the_vanilla_bundle_encodes_and_passes_the_jvp_check() {
-    check("vanilla", MARKOV_STEP);
+    check("vanilla");
 }
 
 #[test]
 fn the_regularized_bundle_encodes_and_passes_the_jvp_check() {
-    check("regularized", MARKOV_STEP);
+    check("regularized");
 }
 
 #[test]
 fn the_support_specific_regularized_bundle_encodes_and_passes_the_jvp_check() {
-    check("lam10_zu4", MARKOV_STEP);
+    check("lam10_zu4");
 }
 
 #[test]
 fn the_recurrent_bundle_encodes_and_passes_the_jvp_check() {
-    check("rssm_long", RECURRENT_STEP);
+    check("rssm_long");
 }
 
 #[test]
 fn the_regularized_recurrent_bundle_encodes_and_passes_the_jvp_check() {
-    check("rssm_long_deter_lam30_g0.48", RECURRENT_STEP);
+    check("rssm_long_deter_lam30_g0.48");
 }

@@ -477,8 +477,35 @@ fn a_check_verdict_exits_3_and_a_nan_setting_is_refused() {
     };
     let o = sens(&["--check-jvp"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    // A tolerance no finite difference meets: the check's verdict, not a refusal.
+    // A tolerance no finite difference meets: the round-off floor still
+    // forgives what the differences cannot resolve.
     let o = sens(&["--check-jvp", "--tolerance", "1e-15"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // A JVP graph scaled 3x: the check's verdict, not a refusal.
+    let x3 = model_fixture("action_rmsnorm_x3");
+    let (x3, x3_obs) = (
+        x3.to_str().unwrap().to_owned(),
+        x3.join("obs.npz").to_str().unwrap().to_owned(),
+    );
+    ok(
+        d,
+        &[
+            "encode", "--model", &x3, "--obs", &x3_obs, "--out", "x3.npz",
+        ],
+    );
+    let o = oodtool(
+        d,
+        &[
+            "sensitivity",
+            "--model",
+            &x3,
+            "--data",
+            "x3.npz",
+            "--k",
+            "5",
+            "--check-jvp",
+        ],
+    );
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
     assert!(stderr(&o).contains("disagrees"), "{}", stderr(&o));
     for (flag, value) in [
@@ -802,7 +829,7 @@ fn a_graph_with_nan_weights_is_refused_when_the_bundle_opens() {
 }
 
 #[test]
-fn step_halving_clears_the_false_alarms_of_a_sharply_curved_action_embedding() {
+fn extrapolation_clears_the_false_alarms_of_a_sharply_curved_action_embedding() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let m = workspace_root().join("models/fixtures/curved");
@@ -831,24 +858,27 @@ fn step_halving_clears_the_false_alarms_of_a_sharply_curved_action_embedding() {
         args.extend_from_slice(extra);
         oodtool(d, &args)
     };
-    // At the default step most samples disagree, and every one agrees at half of it.
+    // At the default step about half the samples are off by the h^2 term,
+    // and every one agrees with the extrapolation from h and 2h.
     let o = check(&[]);
     assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
     let text = stdout(&o);
     let before = &text[..text
-        .find(" cleared by halving")
+        .find(" cleared by extrapolation")
         .unwrap_or_else(|| panic!("{text}"))];
     let cleared: usize = before.rsplit(' ').next().unwrap().parse().unwrap();
     assert!(cleared > 40, "{text}");
-    assert!(text.contains("0 of 168 samples disagree"), "{text}");
-    // At 4x the step the finite differences are wrong at half of it too: exit 3.
-    let o = check(&["--fd-step", "0.004"]);
-    assert_eq!(o.status.code(), Some(3), "{}{}", stdout(&o), stderr(&o));
     assert!(
-        stderr(&o).contains("0 of them have controls outside the bundle's bounds"),
-        "{}",
-        stderr(&o)
+        text.contains("0 of 168 samples disagree, 0 inconclusive"),
+        "{text}"
     );
+    // At 4x the step (8e-3 against controls within 2e-2) the differences
+    // at h, 2h and 4h no longer shrink as h^2: inconclusive, not a verdict.
+    let o = check(&["--fd-step", "0.004", "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["jvp_check"]["disagreeing"], 0, "{r}");
+    assert!(r["jvp_check"]["inconclusive"].as_u64().unwrap() > 80, "{r}");
 }
 
 #[test]

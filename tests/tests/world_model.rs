@@ -5,6 +5,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use oodtool::world_model::encode::encode_file;
+use oodtool::world_model::jvp_check::{check_jvp, JvpCheck, Verdict};
 use oodtool::world_model::sensitivity::{check, Method, Request};
 use oodtool::world_model::{Bundle, BundleOptions};
 use oodtool::{NoReport, TransitionSet};
@@ -61,6 +62,13 @@ fn run(
 /// The fixture's observations, encoded by ONNX Runtime, match the latents,
 /// predictions and successors its source framework computed (within 1e-5).
 fn encode_matches_the_reference(name: &str) {
+    // 12 episodes of 15 steps: 14 transitions each.
+    let set = encode_matches_the_reference_rows(name, 12 * 14);
+    assert_eq!(set.episode.as_ref().unwrap()[14], 1);
+}
+
+/// The same, on `n` transitions.
+fn encode_matches_the_reference_rows(name: &str, n: usize) -> TransitionSet {
     let dir = tempfile::tempdir().unwrap();
     let set = encoded(name, dir.path());
     let reference = fixture(name).join("reference.npz");
@@ -77,9 +85,8 @@ fn encode_matches_the_reference(name: &str) {
     let z_next = npz_f32(&dir.path().join(format!("{name}.npz")), "z_next");
     let want = npz_f32(&reference, "z_next");
     assert!(z_next.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-5));
-    // 12 episodes of 15 steps: 14 transitions each.
-    assert_eq!(set.n, 12 * 14);
-    assert_eq!(set.episode.as_ref().unwrap()[14], 1);
+    assert_eq!(set.n, n);
+    set
 }
 
 #[test]
@@ -212,6 +219,107 @@ fn jvp_agrees_with_differences_and_jax(name: &str) -> TransitionSet {
 #[test]
 fn jvp_graph_and_finite_differences_agree_on_the_mlp() {
     jvp_agrees_with_differences_and_jax("mlp");
+}
+
+/// `--check-jvp` at its defaults on a fixture: the report and each
+/// sample's verdict, with the encoded set.
+fn jvp_check_at_defaults(name: &str) -> (JvpCheck, Vec<Verdict>, TransitionSet) {
+    let dir = tempfile::tempdir().unwrap();
+    let set = encoded(name, dir.path());
+    let d = Request::default();
+    let (c, s) = check_jvp(&mut open(name), &set, d.tolerance, d.fd_step, &NoReport).unwrap();
+    (c, s.verdict, set)
+}
+
+/// DreamerV3's action embedding (a zero-bias Linear, then RMSNorm) is all
+/// but scale-invariant, so a control on an axis has a basis direction whose
+/// tangent is tiny and whose f32 finite differences are mostly round-off:
+/// the relative rule alone flagged 224 of these 336 samples.
+#[test]
+fn a_right_jvp_through_an_rmsnorm_action_embedding_passes_at_the_defaults() {
+    let set = encode_matches_the_reference_rows("action_rmsnorm", 24 * 14);
+    let (_, samples) = run(
+        "action_rmsnorm",
+        &set,
+        &Request {
+            k: 5,
+            ..Request::default()
+        },
+    );
+    let reference = npz_f32(
+        &fixture("action_rmsnorm").join("reference.npz"),
+        "jac_norm2",
+    );
+    for (i, (&got, &want)) in samples.norm2.iter().zip(&reference).enumerate() {
+        let want = f64::from(want);
+        assert!(
+            (got - want).abs() < 1e-4 * want.max(1.0),
+            "sample {i}: {got} against jacfwd's {want}"
+        );
+    }
+    let (c, verdict, _) = jvp_check_at_defaults("action_rmsnorm");
+    assert_eq!(c.disagreeing, 0, "{c:?}");
+    // No relative tolerance alone could pass these: some tiny tangent's
+    // differences are off by more than half of it.
+    assert!(c.max_relative_error > 0.5, "{c:?}");
+    // What the differences cannot judge: controls within a few steps of 0,
+    // where RMSNorm bends on the scale of sqrt(eps) = 0.01.
+    assert!(c.inconclusive <= 8, "{c:?}");
+    for (i, v) in verdict.iter().enumerate() {
+        let u = &set.u[i * 2..i * 2 + 2];
+        if *v == Verdict::Inconclusive {
+            assert!(u.iter().all(|x| x.abs() < 0.02), "sample {i} at u = {u:?}");
+        }
+    }
+    assert_eq!(
+        verdict
+            .iter()
+            .filter(|&&v| v == Verdict::Inconclusive)
+            .count(),
+        c.inconclusive
+    );
+}
+
+#[test]
+fn the_jvp_check_catches_wrong_jvps_through_an_rmsnorm_action_embedding() {
+    let (_, right, set) = jvp_check_at_defaults("action_rmsnorm");
+    let judged = |name: &str| {
+        let (c, v, _) = jvp_check_at_defaults(name);
+        assert_eq!(
+            c.primal_disagreeing, 0,
+            "{name}: the primal outputs are right"
+        );
+        v
+    };
+    // Scaled 3x, or by 1.05: wherever the right JVP passes, the wrong one
+    // fails (every row has a direction whose tangent is far above the
+    // noise floor, and 5% of it is too).
+    for name in ["action_rmsnorm_x3", "action_rmsnorm_x1_05"] {
+        let v = judged(name);
+        let missed: Vec<usize> = (0..set.n)
+            .filter(|&i| right[i] == Verdict::Agrees && v[i] != Verdict::Disagrees)
+            .collect();
+        assert!(missed.is_empty(), "{name}: missed samples {missed:?}");
+    }
+    // The derivative of the dynamics with u clipped to [-1, 1]: right inside
+    // |u| <= 1, wrong outside it.
+    let v = judged("action_rmsnorm_clipped");
+    let outside: Vec<usize> = (0..set.n)
+        .filter(|&i| set.u[i * 2..i * 2 + 2].iter().any(|x| x.abs() > 1.0))
+        .collect();
+    assert!(outside.len() > 100, "{}", outside.len());
+    let caught = outside
+        .iter()
+        .filter(|&&i| v[i] == Verdict::Disagrees)
+        .count();
+    assert!(
+        caught as f64 >= 0.8 * outside.len() as f64,
+        "{caught} of {} rows outside |u| <= 1",
+        outside.len()
+    );
+    for i in (0..set.n).filter(|i| !outside.contains(i)) {
+        assert_eq!(v[i], right[i], "sample {i} lies inside |u| <= 1");
+    }
 }
 
 #[test]

@@ -309,6 +309,16 @@ fn directional(
     finite_difference(bundle, n, z, u, v, h as f32, &mut |b, n, z, u| {
         b.predict(n, z, u)
     })
+    .map(|d| d.tangent)
+}
+
+/// A finite-difference derivative, per row.
+pub(super) struct Differences {
+    pub tangent: Vec<f32>,
+    /// sum_k |c_k| ||F(u_k)|| over the stencil's coefficients c_k and
+    /// evaluations F(u_k): times the outputs' relative round-off, the
+    /// round-off the difference carries (it grows as 1/h).
+    pub spread: Vec<f64>,
 }
 
 /// Central differences of `f` along v with step `h`; a row where one side
@@ -322,14 +332,22 @@ pub(super) fn finite_difference(
     v: &[f32],
     h: f32,
     f: &mut Outputs<'_>,
-) -> Result<Vec<f32>> {
+) -> Result<Differences> {
     let c = bundle.manifest.control.clone();
     let du = c.dim;
     let shifted = |s: f32| -> Vec<f32> { u.iter().zip(v).map(|(a, b)| a + s * b).collect() };
     let f_plus = f(bundle, n, z, &shifted(h))?;
     let f_minus = f(bundle, n, z, &shifted(-h))?;
     let dz = bundle.dz();
+    let norm = |a: &[f32], i: usize| -> f64 {
+        a[i * dz..(i + 1) * dz]
+            .iter()
+            .map(|x| f64::from(*x).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
     let mut out = vec![0.0f32; n * dz];
+    let mut spread = vec![0.0f64; n];
     let outside = |i: usize, s: f32| {
         (0..du).any(|j| {
             let x = u[i * du + j] + s * v[i * du + j];
@@ -345,6 +363,7 @@ pub(super) fn finite_difference(
                 for d in 0..dz {
                     out[i * dz + d] = (f_plus[i * dz + d] - f_minus[i * dz + d]) / (2.0 * h);
                 }
+                spread[i] = (norm(&f_plus, i) + norm(&f_minus, i)) / (2.0 * f64::from(h));
             }
         }
     }
@@ -374,9 +393,14 @@ pub(super) fn finite_difference(
                 let k = r * dz + d;
                 out[i * dz + d] = (-3.0 * f0[k] + 4.0 * f1[k] - f2[k]) / (2.0 * s * h);
             }
+            spread[*i] =
+                (3.0 * norm(&f0, r) + 4.0 * norm(&f1, r) + norm(&f2, r)) / (2.0 * f64::from(h));
         }
     }
-    Ok(out)
+    Ok(Differences {
+        tangent: out,
+        spread,
+    })
 }
 
 fn norm2_rows(t: &[f32], dz: usize) -> impl Iterator<Item = f64> + '_ {
@@ -620,7 +644,7 @@ pub fn check(
     let norm2 = jacobian_norms(bundle, set, use_jvp, exact, req.probes, req.seed, report)?;
     let (jvp_check, fd_norm2) = if req.check_jvp {
         let (c, fd) = super::jvp_check::check_jvp(bundle, set, req.tolerance, req.fd_step, report)?;
-        (Some(c), Some(fd))
+        (Some(c), Some(fd.fd_norm2))
     } else {
         (None, None)
     };

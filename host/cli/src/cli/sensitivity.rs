@@ -27,8 +27,12 @@ use super::{progress::Bars, PluginArgs};
 /// a bound). --check-jvp checks that the JVP graph is the derivative of the
 /// dynamics graph: its primal outputs against the dynamics outputs, and its
 /// tangent along each control direction against finite differences of the
-/// dynamics, as vectors (a disagreement is confirmed at half --fd-step).
-/// It exits 3 when any sample disagrees beyond --tolerance.
+/// dynamics, as vectors. A tangent agrees within --tolerance plus the
+/// finite differences' own round-off floor; one that does not is compared
+/// again with the Richardson extrapolation from --fd-step and twice it, and
+/// counts as disagreeing only when it is off by more than a few noise floors
+/// and more than the two steps differ (otherwise inconclusive: the finite
+/// differences cannot judge it). It exits 3 when any sample disagrees.
 #[derive(Debug, Args)]
 pub struct SensitivityArgs {
     /// The world-model bundle whose dynamics are differentiated.
@@ -77,8 +81,8 @@ pub struct SensitivityArgs {
     #[arg(long, default_value_t = 1e-3)]
     pub tolerance: f64,
     /// The finite-difference step of --check-jvp, relative to the control
-    /// range (a disagreement is confirmed at half this step before it is
-    /// reported).
+    /// range (a disagreement is confirmed by extrapolation from this step
+    /// and twice it before it is reported).
     #[arg(long, default_value_t = 1e-3)]
     pub fd_step: f64,
     /// Seed of the Hutchinson probes.
@@ -283,15 +287,21 @@ pub fn run(args: SensitivityArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         }
         if let Some(c) = &report.jvp_check {
             println!(
-                "\nJVP graph vs dynamics graph: primal outputs disagree on {} samples (max error {:.2e}); tangents vs finite differences (step {} of the range, confirmed at half of it; {} cleared by halving): {} of {} samples disagree beyond {} (max relative error {:.2e})",
+                "\nJVP graph vs dynamics graph: primal outputs disagree on {} samples (max error {:.2e}); tangents vs finite differences \
+                 (step {} of the range, tolerance {} plus a round-off floor of {} f32 epsilons of the outputs, confirmed by extrapolation \
+                 from twice the step; {} cleared by extrapolation): {} of {} samples disagree, {} inconclusive \
+                 (max relative error {:.2e}, {:.2} noise floors past the tolerance)",
                 c.primal_disagreeing,
                 c.primal_max_error,
                 c.fd_step,
-                c.cleared_by_halving,
+                c.tolerance,
+                c.noise_factor,
+                c.cleared_by_extrapolation,
                 c.disagreeing,
                 report.n,
-                c.tolerance,
-                c.max_relative_error
+                c.inconclusive,
+                c.max_relative_error,
+                c.max_noise_multiple
             );
         }
         if let Some(d) = &detect {
