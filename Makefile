@@ -14,7 +14,7 @@ OODTOOL := target/debug/oodtool
 ORT_VERSION := 1.31.1
 ORT_LIB := deps/onnxruntime/libonnxruntime.so
 
-.PHONY: deps build fixtures fixtures-models demo quickstart test lint bench install-capi python-package
+.PHONY: deps build fixtures fixtures-models demo quickstart test lint bench install-capi python-wheel python-package relocated
 
 deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -94,31 +94,59 @@ test: build fixtures $(PYENV)/bin/python
 	$(CARGO) test --workspace --locked
 	$(PYENV)/bin/python -m pytest -q models/tests
 	@$(MAKE) --no-print-directory python-package
+	@$(MAKE) --no-print-directory relocated
 
-# The Python package as host/python/README.md installs it: a fresh venv,
-# one pip install (maturin builds the extension in release), then its tests
-# and the example planner. The built-in plugins come from target/.
+# The Python package as host/python/README.md installs it: one wheel
+# (maturin builds the extension in release: about 3.5 minutes the first
+# time, a few seconds after), carrying the built-in plugins of the
+# PLUGIN_PROFILE build inside the package, installed into a fresh venv, then
+# its tests and the example planner.
 PYPKG := target/pyvenv
-python-package: build
+PYPLUGINS := host/python/python/oodtool/plugins
+PLUGIN_PROFILE ?= debug
+PLUGINS := knn fm ensemble
+WHEELS := target/wheels
+python-wheel: build
+	rm -rf $(PYPLUGINS) $(WHEELS) && mkdir -p $(PYPLUGINS)
+	for p in $(PLUGINS); do install -m 755 target/$(PLUGIN_PROFILE)/liboodtool_$$p.so $(PYPLUGINS)/; done
+	@test -x $(PYPKG)/bin/pip || python3 -m venv $(PYPKG)
+	@echo "building the oodtool wheel (the extension in release: about 3.5 minutes the first time)"
+	@start=$$(date +%s); $(PYPKG)/bin/pip wheel --quiet --no-deps ./host/python -w $(WHEELS) && \
+	  echo "wheel built in $$(( $$(date +%s) - start )) s: $$(ls $(WHEELS))"
+
+python-package: python-wheel
 	rm -rf $(PYPKG) && python3 -m venv $(PYPKG)
-	@start=$$(date +%s); $(PYPKG)/bin/pip install --quiet "./host/python[test]" && \
-	  echo "pip install ./host/python: $$(( $$(date +%s) - start )) s"
+	$(PYPKG)/bin/pip install --quiet "$$(ls $(WHEELS)/oodtool-*.whl)[test]"
 	$(PYPKG)/bin/python -m pytest -q host/python/tests
+
+# The wheel and the C library installed outside the source tree, then run
+# with the tree's target/ and deps/ hidden (host/python/tests/relocated.sh).
+relocated: python-wheel
+	sh host/python/tests/relocated.sh $(WHEELS) $(PLUGIN_PROFILE)
 
 lint: deps
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 
-# The C library, its header and pkg-config file under PREFIX
-# (host/capi/README.md).
+# The C library, its header and pkg-config file under PREFIX, and the
+# built-in plugins and ONNX Runtime in PREFIX/lib/oodtool/, where the library
+# finds them relative to itself (host/capi/README.md). It builds the package
+# set `make bench` builds, so that one release build serves both; the first
+# takes about 5 minutes (FAISS from source). PROFILE=debug installs what
+# `make build` built instead.
 PREFIX ?= /usr/local
+PROFILE ?= release
 CAPI_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' host/capi/Cargo.toml)
+CAPI_PACKAGES := -p oodtool-capi -p oodtool-knn -p oodtool-fm -p oodtool-ensemble
 install-capi: deps
-	$(CARGO) build --release --locked -p oodtool-capi
-	install -d $(PREFIX)/include $(PREFIX)/lib/pkgconfig
+	@echo "building liboodtool_c and the plugins ($(PROFILE))"
+	$(if $(filter release,$(PROFILE)),$(CARGO) build --release --locked $(CAPI_PACKAGES),$(MAKE) --no-print-directory build)
+	install -d $(PREFIX)/include $(PREFIX)/lib/pkgconfig $(PREFIX)/lib/oodtool/plugins
 	install -m 644 host/capi/include/oodtool.h $(PREFIX)/include/
-	install -m 755 target/release/liboodtool_c.so $(PREFIX)/lib/
-	install -m 644 target/release/liboodtool_c.a $(PREFIX)/lib/
+	install -m 755 target/$(PROFILE)/liboodtool_c.so $(PREFIX)/lib/
+	install -m 644 target/$(PROFILE)/liboodtool_c.a $(PREFIX)/lib/
+	for p in $(PLUGINS); do install -m 755 target/$(PROFILE)/liboodtool_$$p.so $(PREFIX)/lib/oodtool/plugins/; done
+	install -m 755 $(ORT_LIB) $(PREFIX)/lib/oodtool/libonnxruntime.so
 	sed -e 's|@PREFIX@|$(PREFIX)|' -e 's|@VERSION@|$(CAPI_VERSION)|' host/capi/oodtool.pc.in > $(PREFIX)/lib/pkgconfig/oodtool.pc
 
 # Release build of FAISS is a second 5-minute compile. The kNN-at-scale

@@ -5,6 +5,7 @@
  * with the Rust API.
  *
  * usage: filter_c BUNDLE DETECTOR PLUGIN_DIR Z U_REF OBS
+ * (PLUGIN_DIR empty: the plugins installed beside the library)
  * (Z, U_REF and OBS as comma-separated numbers)
  */
 #include <stdio.h>
@@ -43,8 +44,10 @@ int main(int argc, char **argv) {
 
     OodOpenOptions options = ood_open_options_default();
     const char *dirs[] = {argv[3]};
+    /* An empty PLUGIN_DIR: the plugins installed beside the library, then
+       the search order. */
     options.plugin_dirs = dirs;
-    options.n_plugin_dirs = 1;
+    options.n_plugin_dirs = argv[3][0] ? 1 : 0;
     OodFilter *f = NULL;
     char error[512];
     if (ood_filter_open(argv[1], argv[2], &options, &f, error, sizeof error) != OOD_STATUS_OK) {
@@ -64,7 +67,7 @@ int main(int argc, char **argv) {
     if (ood_filter_threshold(f, 0.1, &tau) != OOD_STATUS_OK) return fail(f, "threshold");
     printf("tau %.9g\n", tau);
 
-    OodCandidates cands = {OOD_CANDIDATE_KIND_UNIFORM, NULL, 0, 16, 7};
+    OodCandidates cands = {OOD_CANDIDATE_KIND_UNIFORM, NULL, 0, 0, 16, 7};
     float scores[16], controls[16 * 16];
     double p[16];
     uint8_t ood[16];
@@ -109,7 +112,8 @@ int main(int argc, char **argv) {
 
     OodObserver *o = NULL;
     if (ood_observer_new(f, &o) != OOD_STATUS_OK) return fail(f, "observer");
-    OodObservation step = {OOD_DTYPE_FLOAT32, obs, obs_len};
+    const size_t obs_shape[1] = {obs_len};
+    OodObservation step = {OOD_DTYPE_FLOAT32, obs, obs_len, obs_shape, 1};
     float latent[256], zero_u[16] = {0};
     if (ood_observer_observe(o, &step, 1, zero_u, du, latent, 256) != OOD_STATUS_OK) {
         ood_observer_last_error(o, error, sizeof error);

@@ -44,7 +44,7 @@ int run(char **argv) {
     OodOpenOptions options = ood_open_options_default();
     const char *dirs[] = {argv[3]};
     options.plugin_dirs = dirs;
-    options.n_plugin_dirs = 1;
+    options.n_plugin_dirs = argv[3][0] ? 1 : 0;  // empty: the installed plugins
     OodFilter *raw = nullptr;
     char error[512];
     if (ood_filter_open(argv[1], argv[2], &options, &raw, error, sizeof error) != OOD_STATUS_OK)
@@ -59,7 +59,7 @@ int run(char **argv) {
     check(ood_filter_threshold(f.get(), 0.1, &tau), f, "threshold");
     std::printf("tau %.9g\n", tau);
 
-    const OodCandidates cands = {OOD_CANDIDATE_KIND_UNIFORM, nullptr, 0, 16, 7};
+    const OodCandidates cands = {OOD_CANDIDATE_KIND_UNIFORM, nullptr, 0, 0, 16, 7};
     size_t k;
     check(ood_filter_candidate_count(f.get(), &cands, &k), f, "candidate_count");
     std::vector<float> scores(k), controls(k * du);
@@ -104,7 +104,8 @@ int run(char **argv) {
     OodObserver *raw_o = nullptr;
     check(ood_observer_new(f.get(), &raw_o), f, "observer");
     Observer o(raw_o);
-    const OodObservation step = {OOD_DTYPE_FLOAT32, obs.data(), obs.size()};
+    const size_t obs_shape[1] = {obs.size()};
+    const OodObservation step = {OOD_DTYPE_FLOAT32, obs.data(), obs.size(), obs_shape, 1};
     std::vector<float> latent(dz), zero_u(du, 0.0f);
     if (ood_observer_observe(o.get(), &step, 1, zero_u.data(), du, latent.data(), dz) != OOD_STATUS_OK) {
         ood_observer_last_error(o.get(), error, sizeof error);

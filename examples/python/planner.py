@@ -31,7 +31,7 @@ def main(bundle, detector, obs_file):
         z = observer.observe(obs["obs"][t], u_prev)
         u_ref = rng.uniform(-1.0, 1.0, f.du).astype(np.float32)  # the planner's proposal
         d = f.filter(z, u_ref, oodtool.Uniform(k=16, seed=t), 0.1)
-        if d.all_ood and d.reference_rejected:
+        if d.needs_fallback:
             stopped += 1
             u = np.zeros(f.du, np.float32)  # the fallback
         elif d.chosen is None:

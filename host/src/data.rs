@@ -61,6 +61,16 @@ impl TransitionSet {
                 format!("holds no transitions (`z` has shape {:?})", z.shape()),
             ));
         }
+        use oodtool_sdk::limits::{MAX_CONTROL_WIDTH, MAX_LATENT_WIDTH};
+        if dz > MAX_LATENT_WIDTH || du > MAX_CONTROL_WIDTH {
+            return Err(Error::input(
+                path,
+                format!(
+                    "`z` is {dz} wide and `u` {du}: plugins take latents of at most {MAX_LATENT_WIDTH} \
+                     and controls of at most {MAX_CONTROL_WIDTH} values (the SDK's limits)"
+                ),
+            ));
+        }
         let optional = |npz: &mut Npz, key: &str| -> Result<Option<Vec<i64>>> {
             if !npz.has(key) {
                 return Ok(None);

@@ -84,6 +84,20 @@ fn is_shared_library(path: &Path) -> bool {
     path.is_file() && path.extension().is_some_and(|e| e == suffix)
 }
 
+/// A shared library that does not name the plugin root symbol is some other
+/// library (the Python extension, the C library), passed over in silence.
+fn could_be_plugin(path: &Path) -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        crate::elfcheck::names_symbol(path, oodtool_sdk::abi::ROOT_SYMBOL) != Some(false)
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = path;
+        true
+    }
+}
+
 pub fn search_dirs(opts: &DiscoveryOptions) -> Vec<(PathBuf, Origin)> {
     let mut dirs: Vec<(PathBuf, Origin)> = Vec::new();
     dirs.extend(
@@ -157,7 +171,7 @@ impl Registry {
             };
             let mut files: Vec<PathBuf> = read
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| is_shared_library(p))
+                .filter(|p| is_shared_library(p) && could_be_plugin(p))
                 .collect();
             files.sort();
             for path in files {

@@ -135,6 +135,50 @@ pub fn check(path: &Path) -> Option<String> {
     problem(len, &mut read_at)
 }
 
+const SHT_DYNSYM: u32 = 11;
+/// A dynamic string table larger than this is not a plugin's.
+const MAX_DYNSTR: u64 = 1 << 26;
+
+/// Whether the shared library at `path` names `symbol` in its dynamic
+/// symbol table; `None` when the file cannot be read as a whole 64-bit ELF
+/// (so that the reason is reported by [`check`] rather than the file
+/// passed over). Discovery considers only files that name the plugin root
+/// symbol: the Python extension or the C library beside the executable
+/// are shared libraries, not plugins, and are not worth a line.
+pub fn names_symbol(path: &Path, symbol: &str) -> Option<bool> {
+    use std::io::{Seek, SeekFrom};
+    let mut f = std::fs::File::open(path).ok()?;
+    let len = f.metadata().ok()?.len();
+    let mut read_at = |offset: u64, n: usize| -> Option<Vec<u8>> {
+        if !table_fits(offset, 1, n as u64, len) {
+            return None;
+        }
+        let mut buf = vec![0u8; n];
+        f.seek(SeekFrom::Start(offset)).ok()?;
+        f.read_exact(&mut buf).ok()?;
+        Some(buf)
+    };
+    if problem(len, &mut read_at).is_some() {
+        return None;
+    }
+    let h = read_at(0, EHDR)?;
+    let (shoff, shnum) = (u64_at(&h, 40), usize::from(u16_at(&h, 60)));
+    let sh = read_at(shoff, shnum * SHDR)?;
+    let section = |i: usize| sh.get(i * SHDR..(i + 1) * SHDR);
+    let Some(dynsym) = (0..shnum).find(|&i| section(i).is_some_and(|e| u32_at(e, 4) == SHT_DYNSYM))
+    else {
+        return Some(false);
+    };
+    let link = u32_at(section(dynsym)?, 40) as usize;
+    let strtab = section(link)?;
+    let (offset, size) = (u64_at(strtab, 24), u64_at(strtab, 32));
+    if size > MAX_DYNSTR {
+        return None;
+    }
+    let names = read_at(offset, size as usize)?;
+    Some(names.split(|&b| b == 0).any(|n| n == symbol.as_bytes()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

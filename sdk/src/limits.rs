@@ -8,6 +8,15 @@
 /// than this are never faster on one machine, and each costs a stack.
 pub const MAX_THREADS: usize = 256;
 
+/// The widest latent (Dz) a batch of transitions may have. DreamerV3's
+/// largest latent is 4096 + 32 x 32 = 5120 wide; this leaves room above it
+/// while keeping a plugin's Dz x Dz matrix (a covariance, a whitening) at
+/// 2 GiB of f64 rather than whatever a corrupt file asks for.
+pub const MAX_LATENT_WIDTH: usize = 16384;
+
+/// The widest control (Du) a batch may have.
+pub const MAX_CONTROL_WIDTH: usize = 1024;
+
 /// Used when the machine's memory cannot be read (no `/proc/meminfo`).
 pub const FALLBACK_MEMORY_BYTES: u64 = 16 << 30;
 

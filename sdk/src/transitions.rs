@@ -14,7 +14,10 @@ pub struct Transitions<'a> {
 }
 
 impl<'a> Transitions<'a> {
-    /// Checks that the slices agree with the declared sizes.
+    /// Checks that the slices agree with the declared sizes, and that the
+    /// widths are within [`crate::limits::MAX_LATENT_WIDTH`] and
+    /// [`crate::limits::MAX_CONTROL_WIDTH`]: a plugin is never handed a
+    /// batch wider than the SDK states it may be.
     pub fn new(
         n: usize,
         dz: usize,
@@ -23,6 +26,17 @@ impl<'a> Transitions<'a> {
         u: &'a [f32],
         z_pred: &'a [f32],
     ) -> Result<Self, PluginError> {
+        use crate::limits::{MAX_CONTROL_WIDTH, MAX_LATENT_WIDTH};
+        if dz > MAX_LATENT_WIDTH {
+            return Err(PluginError::data(format!(
+                "latent width Dz = {dz}: at most {MAX_LATENT_WIDTH}"
+            )));
+        }
+        if du > MAX_CONTROL_WIDTH {
+            return Err(PluginError::data(format!(
+                "control width Du = {du}: at most {MAX_CONTROL_WIDTH}"
+            )));
+        }
         let check = |name: &str, len: usize, width: usize| {
             if Some(len) == n.checked_mul(width) {
                 Ok(())

@@ -47,7 +47,7 @@ int main(int argc, char **argv) {
     }
     OodDecision d;
     for (size_t c = 0; c < calls + 100; c++) {
-        OodCandidates cands = {OOD_CANDIDATE_KIND_UNIFORM, NULL, 0, k, c};
+        OodCandidates cands = {OOD_CANDIDATE_KIND_UNIFORM, NULL, 0, 0, k, c};
         long long t0 = now_ns();
         OodStatus s = ood_filter(f, z, dz, u, du, &cands, 0.1, &d, control, du, NULL, 0);
         long long t1 = now_ns();

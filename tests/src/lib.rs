@@ -147,6 +147,27 @@ impl Set {
         }
     }
 
+    /// The same states and controls with `z_pred` from the fixture
+    /// bundle's dynamics, as an in-memory fit requires.
+    pub fn with_successors(mut self, bundle: &str) -> Set {
+        let mut b = oodtool::world_model::Bundle::open(
+            &model_fixture(bundle),
+            oodtool::world_model::BundleOptions::default(),
+        )
+        .expect("open the fixture bundle");
+        let rows = 1 << 16;
+        self.z_pred = self
+            .z
+            .chunks(rows * self.dz)
+            .zip(self.u.chunks(rows * self.du))
+            .flat_map(|(z, u)| {
+                b.predict(z.len() / self.dz, z, u)
+                    .expect("the dynamics run")
+            })
+            .collect();
+        self
+    }
+
     pub fn view(&self) -> oodtool_sdk::Transitions<'_> {
         oodtool_sdk::Transitions::new(self.n, self.dz, self.du, &self.z, &self.u, &self.z_pred)
             .unwrap()

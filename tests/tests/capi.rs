@@ -57,11 +57,12 @@ fn pkg_config(prefix: &Path) -> Vec<String> {
         .collect()
 }
 
+/// Compiles `source` (relative to the workspace root) against the prefix.
 fn compile(compiler: &str, std: &str, source: &str, out: &Path, flags: &[String], prefix: &Path) {
     let o = Command::new(compiler)
         .args([std, "-Wall", "-Wextra", "-Werror", "-o"])
         .arg(out)
-        .arg(workspace_root().join("examples/c").join(source))
+        .arg(workspace_root().join(source))
         .args(flags)
         .arg(format!("-Wl,-rpath,{}", prefix.join("lib").display()))
         .output()
@@ -112,8 +113,22 @@ fn c_and_cpp_programs_reproduce_the_rust_api() {
     install(&prefix);
     let flags = pkg_config(&prefix);
     let (c_exe, cpp_exe) = (dir.path().join("filter_c"), dir.path().join("filter_cpp"));
-    compile("cc", "-std=c11", "filter.c", &c_exe, &flags, &prefix);
-    compile("c++", "-std=c++17", "filter.cpp", &cpp_exe, &flags, &prefix);
+    compile(
+        "cc",
+        "-std=c11",
+        "examples/c/filter.c",
+        &c_exe,
+        &flags,
+        &prefix,
+    );
+    compile(
+        "c++",
+        "-std=c++17",
+        "examples/c/filter.cpp",
+        &cpp_exe,
+        &flags,
+        &prefix,
+    );
 
     let (set, _) = encoded_fixture("mlp");
     let (z, u) = (&set.z[..set.dz], &set.u[..set.du]);
@@ -198,4 +213,33 @@ fn c_and_cpp_programs_reproduce_the_rust_api() {
         close(g, *want as f64);
     }
     assert_eq!(next("uncalibrated"), vec!["3", "named"]);
+}
+
+#[test]
+fn hostile_inputs_through_the_c_api_get_a_status_and_a_message_never_an_abort() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = dir.path().join("prefix");
+    install(&prefix);
+    let mut flags = pkg_config(&prefix);
+    flags.push("-lm".into());
+    let exe = dir.path().join("hostile");
+    compile("cc", "-std=c11", "tests/c/hostile.c", &exe, &flags, &prefix);
+    let o = Command::new(&exe)
+        .arg(model_fixture("mlp"))
+        .arg(detector())
+        .arg(profile_dir())
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "exit {:?}\n{out}{}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(out.contains("all hostile inputs handled"), "{out}");
+    assert!(
+        out.lines().filter(|l| l.starts_with("ok ")).count() >= 25,
+        "{out}"
+    );
 }

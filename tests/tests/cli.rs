@@ -602,8 +602,12 @@ fn plugins_lists_rejected_files_with_their_reason() {
         out.contains("libfuture_plugin") && out.contains("SDK version mismatch"),
         "{out}"
     );
+    // Shared libraries that are not plugins (no root symbol: a foreign
+    // library, the Python extension and the C library beside the
+    // executable) are not listed.
+    assert!(!out.contains("libnot_a_plugin"), "{out}");
     assert!(
-        out.contains("libnot_a_plugin") && out.contains("not an oodtool plugin"),
+        !out.contains("lib_oodtool") && !out.contains("liboodtool_c"),
         "{out}"
     );
     assert!(out.contains("knn"), "{out}");

@@ -13,11 +13,12 @@ use oodtool::world_model::{Bundle, BundleOptions};
 use oodtool::{Alpha, Filter, FilterOptions};
 use oodtool_tests::{fixtures_dir, model_fixture, registry_in, Set};
 
-/// Transitions whose controls stay within [-0.5, 0.5]: fitting and
-/// calibration never reach the trigger.
-fn quiet(n: usize, seed: u64) -> Set {
+/// Transitions whose controls stay within [-0.5, 0.5], so that fitting and
+/// calibration never reach the trigger, with the bundle's own successors.
+fn quiet(n: usize, seed: u64, bundle: &mut Bundle) -> Set {
     let mut s = Set::gaussian(n, 4, 2, 0.0, seed);
     s.u.iter_mut().for_each(|u| *u = u.clamp(-0.5, 0.5));
+    s.z_pred = bundle.predict(n, &s.z, &s.u).unwrap();
     s
 }
 
@@ -25,8 +26,8 @@ fn filter(fault: &str, deadline: Option<Duration>) -> Filter {
     let dirs = [fixtures_dir()];
     let registry = registry_in(&dirs);
     let lib = registry.get("faulty").expect("the faulty fixture plugin");
-    let bundle = Bundle::open(&model_fixture("linear"), BundleOptions::default()).unwrap();
-    let (train, cal) = (quiet(200, 1), quiet(99, 2));
+    let mut bundle = Bundle::open(&model_fixture("linear"), BundleOptions::default()).unwrap();
+    let (train, cal) = (quiet(200, 1, &mut bundle), quiet(99, 2, &mut bundle));
     let config = format!(r#"{{"fault": "{fault}", "sleep_ms": 3000}}"#);
     let options = FilterOptions {
         deadline,
@@ -211,14 +212,16 @@ fn without_a_deadline_no_worker_is_started_and_with_one_only_one() {
         threads() <= before,
         "a filter without a deadline started a thread"
     );
-    assert!(Filter::fit(
-        Bundle::open(&model_fixture("linear"), BundleOptions::default()).unwrap(),
+    let mut bundle = Bundle::open(&model_fixture("linear"), BundleOptions::default()).unwrap();
+    let (train, cal) = (quiet(50, 3, &mut bundle), quiet(20, 4, &mut bundle));
+    let e = Filter::fit(
+        bundle,
         registry_in(&[fixtures_dir()]).get("faulty").unwrap(),
         FitSpec {
             config: "{}",
             seed: 0,
-            train: quiet(50, 3).view(),
-            calibration: quiet(20, 4).view(),
+            train: train.view(),
+            calibration: cal.view(),
             alphas: &[alpha],
         },
         &FilterOptions {
@@ -226,5 +229,7 @@ fn without_a_deadline_no_worker_is_started_and_with_one_only_one() {
             ..FilterOptions::with_plugin_dirs([fixtures_dir()])
         },
     )
-    .is_err());
+    .err()
+    .expect("a zero deadline is refused");
+    assert!(e.to_string().contains("deadline"), "{e}");
 }

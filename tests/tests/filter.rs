@@ -27,19 +27,30 @@ fn predict_each(z: &[f32], controls: &[f32], du: usize) -> Vec<Vec<f32>> {
         .collect()
 }
 
-/// The decision rule written out plainly: keep the reference at or below
-/// tau; otherwise the first candidate with the smallest score.
-fn brute_decision(reference: f32, candidates: &[f32], tau: f32) -> (bool, usize, bool) {
+/// The decision rule written out plainly: a control outside the bounds is
+/// OOD and ranks last; keep the reference at or below tau; otherwise the
+/// first candidate with the smallest score.
+fn brute_decision(
+    reference: (f32, bool),
+    candidates: &[f32],
+    outside: &[bool],
+    tau: f32,
+) -> (bool, usize, bool) {
     // NaN compares false either way: write out that it counts as OOD.
-    let ood = |s: f32| s.is_nan() || s > tau;
-    let rejected = ood(reference);
+    let ood = |s: f32, out: bool| out || s.is_nan() || s > tau;
+    let rejected = ood(reference.0, reference.1);
+    let rank: Vec<f32> = candidates
+        .iter()
+        .zip(outside)
+        .map(|(&s, &out)| if out { f32::INFINITY } else { s })
+        .collect();
     let mut best = 0;
-    for i in 1..candidates.len() {
-        if candidates[i] < candidates[best] {
+    for i in 1..rank.len() {
+        if rank[i] < rank[best] {
             best = i;
         }
     }
-    let all_ood = candidates.iter().all(|s| ood(*s));
+    let all_ood = candidates.iter().zip(outside).all(|(s, o)| ood(*s, *o));
     (rejected, best, all_ood)
 }
 
@@ -106,7 +117,11 @@ fn check(f: &Filter, z: &[f32], u_ref: &[f32], controls: &[f32], score: &mut Sco
         "reference: {} vs {brute_ref}",
         d.reference_score
     );
-    let (rejected, best, all_ood) = brute_decision(brute_ref, &brute, tau);
+    let bounds = &f.info().control;
+    let outside = |u: &[f32]| u.iter().all(|x| x.is_finite()) && !bounds.in_bounds(u);
+    let outside_set: Vec<bool> = controls.chunks(du).map(outside).collect();
+    let (rejected, best, all_ood) =
+        brute_decision((brute_ref, outside(u_ref)), &brute, &outside_set, tau);
     assert_eq!(d.reference_rejected, rejected);
     assert_eq!(d.best_candidate, best, "scores {:?}", d.candidate_scores);
     assert_eq!(d.all_ood, all_ood);
@@ -506,8 +521,13 @@ fn a_declared_discrete_control_set_is_enumerated() {
     assert_eq!(d.candidates, vec![-1.0, 0.0, 0.0, 0.0, 1.0, 0.5]);
     assert!(d.warnings.contains(&Warning::ControlOutOfBounds {
         state: 0,
-        candidate: None
+        candidate: None,
+        rejected: true,
     }));
+    assert!(
+        d.reference_rejected,
+        "an out-of-bounds reference is OOD by default"
+    );
     let e = f
         .filter(
             z,
@@ -674,7 +694,9 @@ fn the_lookahead_filter_scores_each_rollout_by_its_worst_transition() {
         for (got, want) in d.candidate_scores.iter().zip(&brute) {
             assert!(close(*got, *want), "{got} vs {want}");
         }
-        let (rejected, best, all_ood) = brute_decision(held(u_ref, &mut step), &brute, tau);
+        let inside = vec![false; brute.len()];
+        let (rejected, best, all_ood) =
+            brute_decision((held(u_ref, &mut step), false), &brute, &inside, tau);
         assert_eq!(
             (d.reference_rejected, d.best_candidate, d.all_ood),
             (rejected, best, all_ood)

@@ -24,7 +24,7 @@ fn eight_threads_share_one_large_knn_index() {
     assert!(index_bytes > 100e6);
     let cal = data.clone();
     let filter = {
-        let train = Set::gaussian(n_ref, dz, du, 0.0, 1);
+        let train = Set::gaussian(n_ref, dz, du, 0.0, 1).with_successors("mlp");
         let dirs = [profile_dir()];
         fitted_filter_on("mlp", "knn", r#"{"k": 20}"#, &dirs, &[0.1], &train, &cal)
     };

@@ -9,7 +9,7 @@ use oodtool::detector::check_plugin_version;
 use oodtool::discovery::{DiscoveryOptions, Registry, Status};
 use oodtool::scoring::score_all;
 use oodtool::NoReport;
-use oodtool_sdk::{ErrorKind, NoProgress};
+use oodtool_sdk::{ErrorKind, NoProgress, PluginLibrary};
 use oodtool_tests::{fixture_lib, plugin_lib, Set};
 
 fn only(dir: &Path, allow_world_writable: bool) -> Registry {
@@ -51,7 +51,7 @@ fn rejection(reg: &Registry, file: &str) -> String {
 }
 
 #[test]
-fn incompatible_and_foreign_libraries_are_listed_as_rejected_with_the_reason() {
+fn incompatible_libraries_are_listed_as_rejected_with_the_reason_and_foreign_ones_passed_over() {
     let dir = plugin_folder();
     for name in ["future_plugin", "not_a_plugin", "panicky_plugin"] {
         fs::copy(fixture_lib(name), dir.path().join(format!("lib{name}.so"))).unwrap();
@@ -64,7 +64,17 @@ fn incompatible_and_foreign_libraries_are_listed_as_rejected_with_the_reason() {
     .unwrap();
 
     let reg = only(dir.path(), false);
-    assert_eq!(reg.entries.len(), 5, "{:?}", reg.entries);
+    // A shared library that names no plugin root symbol is not a plugin
+    // candidate at all, and is passed over in silence.
+    assert_eq!(reg.entries.len(), 4, "{:?}", reg.entries);
+    assert!(!reg
+        .entries
+        .iter()
+        .any(|e| e.path.ends_with("libnot_a_plugin.so")));
+    let foreign = match PluginLibrary::load(&dir.path().join("libnot_a_plugin.so")) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a foreign library is not a plugin"),
+    };
 
     let future = rejection(&reg, "libfuture_plugin.so");
     assert!(future.contains("SDK version mismatch"), "{future}");
@@ -73,7 +83,6 @@ fn incompatible_and_foreign_libraries_are_listed_as_rejected_with_the_reason() {
         "{future}"
     );
 
-    let foreign = rejection(&reg, "libnot_a_plugin.so");
     assert!(foreign.contains("not an oodtool plugin"), "{foreign}");
 
     let garbage = rejection(&reg, "libgarbage.so");

@@ -9,7 +9,7 @@
 use ndarray::{Array1, Array2, ArrayView2, Axis};
 use ndarray_linalg::{cholesky::*, triangular::*};
 use oodtool_sdk::{
-    export_plugin, ConfigKey, FitContext, PluginError, PluginInfo, Surrogate, Transitions,
+    export_plugin, limits, ConfigKey, FitContext, PluginError, PluginInfo, Surrogate, Transitions,
 };
 use serde::{Deserialize, Serialize};
 
@@ -77,6 +77,17 @@ impl Surrogate for Mahalanobis {
         if n < 2 {
             return Err(PluginError::data("needs at least two training transitions"));
         }
+        // Size every large buffer before making it: an allocation that
+        // fails aborts the host process, and a Dz x Dz covariance of a wide
+        // latent can exceed the machine. The SDK caps Dz already; this
+        // refuses what the cap still lets through on a small machine.
+        // The f64 copy of the data and its centred copy, the covariance and
+        // its factor.
+        let values = limits::product("the fit's buffers", &[2, n, dz])
+            .and_then(|a| Ok(a.saturating_add(limits::product("the covariance", &[2, dz, dz])?)))
+            .map_err(PluginError::data)?;
+        limits::allocation("the fit's buffers", values, std::mem::size_of::<f64>())
+            .map_err(PluginError::data)?;
         let x = ArrayView2::from_shape((n, dz), train.z_pred())
             .map_err(|e| PluginError::data(e.to_string()))?
             .mapv(f64::from);

@@ -68,15 +68,17 @@ typedef struct OodObserver OodObserver;
 // accepts. Start from `ood_open_options_default()`.
 typedef struct OodOpenOptions {
   // Folders to load plugins from, `n_plugin_dirs` of them; only these
-  // are searched. With none, the documented search order:
-  // `OODTOOL_PLUGIN_PATH`, the per-user data folder, the executable's
-  // folder.
+  // are searched. With none: the plugins installed beside the library
+  // (`<libdir>/oodtool/plugins`, as `make install-capi` lays them out),
+  // then `OODTOOL_PLUGIN_PATH`, the per-user data folder, the
+  // executable's folder.
   const char *const *plugin_dirs;
   size_t n_plugin_dirs;
   // The libonnxruntime to load, or NULL for the search order
-  // (`ORT_DYLIB_PATH`, then `deps/onnxruntime/` of the source tree). The
-  // first filter opened in a process decides; a later, different path is
-  // refused.
+  // (`ORT_DYLIB_PATH`, then the one installed beside the library in
+  // `<libdir>/oodtool/`, then `deps/onnxruntime/` of the source tree).
+  // The first filter opened in a process decides; a later, different
+  // path is refused.
   const char *onnxruntime_path;
   // ONNX Runtime intra-op threads for the world model (default 1).
   size_t onnx_threads;
@@ -89,13 +91,22 @@ typedef struct OodOpenOptions {
   // Accept a calibrated alpha whose threshold is +inf. Risk: the filter
   // never rejects anything at that alpha.
   bool allow_infinite_threshold;
+  // Score a control outside the bundle's bounds like any other. By
+  // default (false) it counts as OOD whatever it scores: the model never
+  // saw a control there.
+  bool score_out_of_bounds;
 } OodOpenOptions;
 
-// A candidate specification; `kind` is an `OodCandidateKind`.
+// A candidate specification; `kind` is an `OodCandidateKind`. For an
+// explicit set, `controls` holds `n_controls` rows of `control_dim`
+// values, and `control_dim` must be the bundle's Du: the set's layout is
+// stated, never inferred from its length. `k` is capped at
+// `OOD_MAX_CANDIDATES`.
 typedef struct OodCandidates {
   uint32_t kind;
   const float *controls;
   size_t n_controls;
+  size_t control_dim;
   size_t k;
   uint64_t seed;
 } OodCandidates;
@@ -112,9 +123,11 @@ typedef struct OodDecision {
   size_t best_candidate;
   float best_score;
   float tau;
-  // Every candidate is OOD: the control is only the least OOD one, and
-  // the planner should take its fallback.
+  // Every candidate is OOD.
   bool all_ood;
+  // The reference was rejected and every candidate is OOD: the control
+  // is only the least OOD one, and the planner should take its fallback.
+  bool needs_fallback;
   size_t n_candidates;
   // Warnings the Rust API returned (controls outside the bounds,
   // unscorable transitions); `ood_filter_plugin_panicked` tells whether
@@ -123,11 +136,16 @@ typedef struct OodDecision {
 } OodDecision;
 
 // One observation array of a step, as the bundle's manifest declares it:
-// `len` elements of `dtype` (an `OodDtype`) at `data`.
+// `len` elements of `dtype` (an `OodDtype`) at `data`, row-major, of
+// shape `shape[0..ndim]` (without a batch dimension). The shape must be
+// the manifest's exactly: a channels-first frame for a channels-last
+// bundle has the right element count and would encode to garbage.
 typedef struct OodObservation {
   uint32_t dtype;
   const void *data;
   size_t len;
+  const size_t *shape;
+  size_t ndim;
 } OodObservation;
 
 #ifdef __cplusplus

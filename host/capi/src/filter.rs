@@ -3,7 +3,9 @@
 use std::ffi::c_char;
 use std::sync::{Arc, Mutex};
 
-use oodtool::filter::{Candidates, Choice, Decision, Filter, FilterOptions, PluginSearch, Threads};
+use oodtool::filter::{
+    Candidates, Choice, Decision, Filter, FilterOptions, OutOfBounds, PluginSearch, Threads,
+};
 use oodtool::Alpha;
 
 use crate::{copy_out, guard, path, put, slice, write_message, Fail, OodStatus, Outcome};
@@ -26,15 +28,17 @@ impl OodFilter {
 #[repr(C)]
 pub struct OodOpenOptions {
     /// Folders to load plugins from, `n_plugin_dirs` of them; only these
-    /// are searched. With none, the documented search order:
-    /// `OODTOOL_PLUGIN_PATH`, the per-user data folder, the executable's
-    /// folder.
+    /// are searched. With none: the plugins installed beside the library
+    /// (`<libdir>/oodtool/plugins`, as `make install-capi` lays them out),
+    /// then `OODTOOL_PLUGIN_PATH`, the per-user data folder, the
+    /// executable's folder.
     pub plugin_dirs: *const *const c_char,
     pub n_plugin_dirs: usize,
     /// The libonnxruntime to load, or NULL for the search order
-    /// (`ORT_DYLIB_PATH`, then `deps/onnxruntime/` of the source tree). The
-    /// first filter opened in a process decides; a later, different path is
-    /// refused.
+    /// (`ORT_DYLIB_PATH`, then the one installed beside the library in
+    /// `<libdir>/oodtool/`, then `deps/onnxruntime/` of the source tree).
+    /// The first filter opened in a process decides; a later, different
+    /// path is refused.
     pub onnxruntime_path: *const c_char,
     /// ONNX Runtime intra-op threads for the world model (default 1).
     pub onnx_threads: usize,
@@ -47,6 +51,10 @@ pub struct OodOpenOptions {
     /// Accept a calibrated alpha whose threshold is +inf. Risk: the filter
     /// never rejects anything at that alpha.
     pub allow_infinite_threshold: bool,
+    /// Score a control outside the bundle's bounds like any other. By
+    /// default (false) it counts as OOD whatever it scores: the model never
+    /// saw a control there.
+    pub score_out_of_bounds: bool,
 }
 
 /// The defaults: the plugin search order, ONNX Runtime from its search
@@ -61,6 +69,7 @@ pub extern "C" fn ood_open_options_default() -> OodOpenOptions {
         surrogate_threads: 1,
         allow_unbound_detector: false,
         allow_infinite_threshold: false,
+        score_out_of_bounds: false,
     }
 }
 
@@ -73,7 +82,11 @@ unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
         .collect::<Result<Vec<_>, _>>()?;
     let mut options = FilterOptions::with_plugin_dirs(dirs.clone());
     if dirs.is_empty() {
-        options.plugins = PluginSearch::SearchOrder(Default::default());
+        // The installed plugins first, then the documented search order.
+        options.plugins = PluginSearch::SearchOrder(oodtool::DiscoveryOptions {
+            plugin_dirs: crate::installed::plugin_dir().into_iter().collect(),
+            ..Default::default()
+        });
     }
     options.threads = Threads {
         onnx: o.onnx_threads,
@@ -81,8 +94,22 @@ unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
     };
     options.allow_unbound_detector = o.allow_unbound_detector;
     options.allow_infinite_threshold = o.allow_infinite_threshold;
-    if !o.onnxruntime_path.is_null() {
-        let lib = unsafe { path(o.onnxruntime_path, "onnxruntime_path")? };
+    if o.score_out_of_bounds {
+        options.out_of_bounds = OutOfBounds::Score;
+    }
+    let installed = || {
+        std::env::var_os(oodtool_onnx::runtime::ORT_ENV)
+            .filter(|v| !v.is_empty())
+            .is_none()
+            .then(crate::installed::onnxruntime)
+            .flatten()
+    };
+    let chosen = if o.onnxruntime_path.is_null() {
+        installed()
+    } else {
+        Some(unsafe { path(o.onnxruntime_path, "onnxruntime_path")? })
+    };
+    if let Some(lib) = chosen {
         oodtool_onnx::runtime::use_library(&lib)
             .map_err(|e| Fail::new(OodStatus::Usage, e.to_string()))?;
     }
@@ -266,16 +293,24 @@ pub enum OodCandidateKind {
     Discrete = 2,
 }
 
-/// A candidate specification; `kind` is an `OodCandidateKind`.
+/// A candidate specification; `kind` is an `OodCandidateKind`. For an
+/// explicit set, `controls` holds `n_controls` rows of `control_dim`
+/// values, and `control_dim` must be the bundle's Du: the set's layout is
+/// stated, never inferred from its length. `k` is capped at
+/// `OOD_MAX_CANDIDATES`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
 pub struct OodCandidates {
     pub kind: u32,
     pub controls: *const f32,
     pub n_controls: usize,
+    pub control_dim: usize,
     pub k: usize,
     pub seed: u64,
 }
+
+/// The most candidate controls a state may have.
+pub const OOD_MAX_CANDIDATES: usize = oodtool::filter::MAX_CANDIDATES;
 
 unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidates<'a>, Fail> {
     let Some(c) = (unsafe { c.as_ref() }) else {
@@ -286,6 +321,15 @@ unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidate
     const DISCRETE: u32 = OodCandidateKind::Discrete as u32;
     Ok(match c.kind {
         EXPLICIT => {
+            if c.control_dim != du {
+                return Err(Fail::new(
+                    OodStatus::Usage,
+                    format!(
+                        "candidates.control_dim is {}; the bundle's controls have Du = {du}",
+                        c.control_dim
+                    ),
+                ));
+            }
             let len = c
                 .n_controls
                 .checked_mul(du)
@@ -316,11 +360,7 @@ pub unsafe extern "C" fn ood_filter_candidate_count(
     unsafe {
         with_filter(filter, |h| {
             let info = h.filter.info();
-            let n = match candidates(candidates_spec, info.du)? {
-                Candidates::Explicit(set) => set.len() / info.du,
-                Candidates::Uniform { k, .. } => k,
-                Candidates::Discrete => info.control.discrete.as_ref().map_or(0, Vec::len),
-            };
+            let n = candidates(candidates_spec, info.du)?.count(&info.control)?;
             put(k, n, "k")
         })
     }
@@ -380,9 +420,11 @@ pub struct OodDecision {
     pub best_candidate: usize,
     pub best_score: f32,
     pub tau: f32,
-    /// Every candidate is OOD: the control is only the least OOD one, and
-    /// the planner should take its fallback.
+    /// Every candidate is OOD.
     pub all_ood: bool,
+    /// The reference was rejected and every candidate is OOD: the control
+    /// is only the least OOD one, and the planner should take its fallback.
+    pub needs_fallback: bool,
     pub n_candidates: usize,
     /// Warnings the Rust API returned (controls outside the bounds,
     /// unscorable transitions); `ood_filter_plugin_panicked` tells whether
@@ -404,6 +446,7 @@ impl From<&Decision> for OodDecision {
             best_score: d.best_score,
             tau: d.tau,
             all_ood: d.all_ood,
+            needs_fallback: d.needs_fallback(),
             n_candidates: d.candidate_scores.len(),
             n_warnings: d.warnings.len(),
         }

@@ -11,6 +11,7 @@
 mod filter;
 #[cfg(test)]
 mod header_test;
+mod installed;
 mod observer;
 
 use std::ffi::{c_char, CStr};

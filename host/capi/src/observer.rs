@@ -24,14 +24,22 @@ pub enum OodDtype {
 }
 
 /// One observation array of a step, as the bundle's manifest declares it:
-/// `len` elements of `dtype` (an `OodDtype`) at `data`.
+/// `len` elements of `dtype` (an `OodDtype`) at `data`, row-major, of
+/// shape `shape[0..ndim]` (without a batch dimension). The shape must be
+/// the manifest's exactly: a channels-first frame for a channels-last
+/// bundle has the right element count and would encode to garbage.
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
 pub struct OodObservation {
     pub dtype: u32,
     pub data: *const c_void,
     pub len: usize,
+    pub shape: *const usize,
+    pub ndim: usize,
 }
+
+/// The largest `ndim` an observation may state.
+const MAX_NDIM: usize = 32;
 
 /// A new observer on `filter`, at the start of an episode. Free it with
 /// `ood_observer_free` before the filter.
@@ -92,6 +100,31 @@ pub unsafe extern "C" fn ood_observer_observe(
         |m| message = m.to_owned(),
         || unsafe {
             let arrays = slice(observations, n_observations, "observations")?;
+            let declared = o.observer.filter().with_bundle(|b| {
+                b.manifest
+                    .observations
+                    .iter()
+                    .map(|d| (d.name.clone(), d.shape.clone()))
+                    .collect::<Vec<_>>()
+            });
+            for (i, (a, (name, want))) in arrays.iter().zip(&declared).enumerate() {
+                if a.ndim > MAX_NDIM {
+                    return Err(Fail::new(
+                        OodStatus::Usage,
+                        format!("observations[{i}].ndim = {}: at most {MAX_NDIM}", a.ndim),
+                    ));
+                }
+                // SAFETY: the caller promises `ndim` sizes at `shape`.
+                let shape = slice(a.shape, a.ndim, "observations[i].shape")?;
+                if shape != want.as_slice() {
+                    return Err(Fail::new(
+                        OodStatus::Usage,
+                        format!(
+                            "observations[{i}] (`{name}`) has shape {shape:?}; the bundle declares {want:?}"
+                        ),
+                    ));
+                }
+            }
             let data = arrays
                 .iter()
                 .map(|a| match a.dtype {

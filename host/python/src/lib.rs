@@ -51,14 +51,47 @@ fn usage(message: impl Into<String>) -> PyErr {
     UsageError::new_err(message.into())
 }
 
-/// `value` as a C-contiguous float32 array of `ndim` dimensions (a 1-D
-/// input is one row where two are wanted; `ndim` 0 takes any shape),
-/// flattened; refuses anything that is not numbers.
+/// The shape an array argument must have.
+#[derive(Clone, Copy)]
+enum Want<'a> {
+    /// `[d]`: one state or one control.
+    Vector(usize),
+    /// `[n, d]` for any n: rows of states, controls or candidates.
+    Rows(usize),
+    /// Exactly this shape (an observation as the manifest declares it).
+    Exact(&'a [usize]),
+}
+
+impl Want<'_> {
+    fn check(&self, what: &str, shape: &[usize]) -> PyResult<usize> {
+        let (ok, rows, wanted) = match *self {
+            Want::Vector(d) => (shape == [d], 1, format!("[{d}]")),
+            Want::Rows(d) => (
+                shape.len() == 2 && shape[1] == d,
+                shape.first().copied().unwrap_or(0),
+                format!("[n, {d}]"),
+            ),
+            Want::Exact(s) => (shape == s, 1, format!("{s:?}")),
+        };
+        if ok {
+            Ok(rows)
+        } else {
+            Err(usage(format!(
+                "`{what}` must have shape {wanted}; it has shape {shape:?}"
+            )))
+        }
+    }
+}
+
+/// `value` as a C-contiguous float32 array of the wanted shape, flattened,
+/// with its row count; refuses anything that is not numbers. Shapes are
+/// checked exactly, never reinterpreted from the element count: a [4, 2]
+/// candidate set on a one-dimensional control is an error, not 8 controls.
 fn floats(
     py: Python<'_>,
     value: &Bound<'_, PyAny>,
     what: &str,
-    ndim: usize,
+    want: Want<'_>,
 ) -> PyResult<(Vec<f32>, usize)> {
     let np = py.import("numpy")?;
     let raw = np.call_method1("asarray", (value,))?;
@@ -69,21 +102,10 @@ fn floats(
             raw.getattr("dtype")?.str()?
         )));
     }
+    let shape: Vec<usize> = raw.getattr("shape")?.extract()?;
+    let rows = want.check(what, &shape)?;
     let array = np.call_method1("ascontiguousarray", (raw, "float32"))?;
     let array = array.downcast_into::<numpy::PyArrayDyn<f32>>()?;
-    let shape = array.shape().to_vec();
-    let rows = match (shape.len(), ndim) {
-        // Any shape, flattened (an observation).
-        (_, 0) => 1,
-        (1, 1) => 1,
-        (1, 2) => 1,
-        (2, 2) => shape[0],
-        (d, _) => {
-            return Err(usage(format!(
-                "`{what}` must be {ndim}-D, it has shape {shape:?} ({d}-D)"
-            )))
-        }
-    };
     let values = array.readonly().as_slice()?.to_vec();
     Ok((values, rows))
 }
@@ -107,8 +129,14 @@ struct Uniform {
 impl Uniform {
     #[new]
     #[pyo3(signature = (k, seed = 0))]
-    fn new(k: usize, seed: u64) -> Self {
-        Uniform { k, seed }
+    fn new(k: usize, seed: u64) -> PyResult<Self> {
+        if k > f::MAX_CANDIDATES {
+            return Err(usage(format!(
+                "Uniform(k={k}): at most {} candidate controls a state",
+                f::MAX_CANDIDATES
+            )));
+        }
+        Ok(Uniform { k, seed })
     }
 
     fn __repr__(&self) -> String {
@@ -140,7 +168,7 @@ enum Spec {
 }
 
 impl Spec {
-    fn read(py: Python<'_>, value: &Bound<'_, PyAny>) -> PyResult<Spec> {
+    fn read(py: Python<'_>, value: &Bound<'_, PyAny>, du: usize) -> PyResult<Spec> {
         if let Ok(u) = value.downcast::<Uniform>() {
             let u = u.get();
             return Ok(Spec::Uniform {
@@ -151,7 +179,7 @@ impl Spec {
         if value.downcast::<Discrete>().is_ok() {
             return Ok(Spec::Discrete);
         }
-        floats(py, value, "candidates", 2).map(|(v, _)| Spec::Explicit(v))
+        floats(py, value, "candidates", Want::Rows(du)).map(|(v, _)| Spec::Explicit(v))
     }
 
     fn get(&self) -> Candidates<'_> {
@@ -176,7 +204,9 @@ fn matrix<'py>(
 /// None when the reference control is kept, else the candidate executed;
 /// `candidates` [K, Du] and their `candidate_scores`; `best_candidate`
 /// (lowest index among ties) and `best_score`; `all_ood`: every candidate
-/// is OOD, and the control is only the least OOD one.
+/// is OOD; `needs_fallback`: the reference was rejected and every candidate
+/// is OOD, so the control is only the least OOD one and the planner should
+/// take its own fallback.
 #[pyclass(frozen, get_all, module = "oodtool")]
 struct Decision {
     control: Py<PyArray1<f32>>,
@@ -190,11 +220,13 @@ struct Decision {
     best_score: f32,
     tau: f32,
     all_ood: bool,
+    needs_fallback: bool,
     warnings: Vec<String>,
 }
 
 impl Decision {
     fn new(py: Python<'_>, d: f::Decision, du: usize) -> PyResult<Decision> {
+        let needs_fallback = d.needs_fallback();
         Ok(Decision {
             control: PyArray1::from_vec(py, d.control).unbind(),
             chosen: match d.choice {
@@ -210,6 +242,7 @@ impl Decision {
             best_score: d.best_score,
             tau: d.tau,
             all_ood: d.all_ood,
+            needs_fallback,
             warnings: d.warnings.iter().map(ToString::to_string).collect(),
         })
     }
@@ -225,23 +258,33 @@ impl Decision {
     }
 }
 
-/// Plugin folders: the given ones only, or the release and debug folders of
-/// the source tree this extension was built from, or the search order.
+/// The plugin folders a filter searches when the caller names none: the
+/// package's own `plugins/` (set by `oodtool/__init__.py`), so that an
+/// installed wheel finds the plugins it ships wherever it is installed.
+static PACKAGE_PLUGINS: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// Plugin folders: the given ones only; else the package's own plugins
+/// ahead of the documented search order (`OODTOOL_PLUGIN_PATH`, the user
+/// folder, the executable's folder).
 fn plugin_search(dirs: Option<Vec<PathBuf>>) -> PluginSearch {
     if let Some(dirs) = dirs {
         return PluginSearch::Dirs(dirs);
     }
-    let target = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target");
-    let built: Vec<PathBuf> = ["release", "debug"]
-        .iter()
-        .map(|p| target.join(p))
-        .filter(|d| d.join("liboodtool_knn.so").exists())
-        .collect();
-    if built.is_empty() {
-        PluginSearch::SearchOrder(DiscoveryOptions::default())
-    } else {
-        PluginSearch::Dirs(built)
-    }
+    let package = PACKAGE_PLUGINS
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .clone();
+    PluginSearch::SearchOrder(DiscoveryOptions {
+        plugin_dirs: package,
+        ..DiscoveryOptions::default()
+    })
+}
+
+/// Sets the folders searched ahead of the search order when a call names
+/// no `plugin_dirs` (the `oodtool` package passes its own `plugins/`).
+#[pyfunction]
+fn use_package_plugins(dirs: Vec<PathBuf>) {
+    *PACKAGE_PLUGINS.lock().unwrap_or_else(|p| p.into_inner()) = dirs;
 }
 
 fn options(
@@ -250,7 +293,8 @@ fn options(
     surrogate_threads: usize,
     allow_unbound_detector: bool,
     allow_infinite_threshold: bool,
-) -> FilterOptions {
+    out_of_bounds: &str,
+) -> PyResult<FilterOptions> {
     let mut o = FilterOptions::with_plugin_dirs(Vec::<PathBuf>::new());
     o.plugins = plugin_search(plugin_dirs);
     o.threads = Threads {
@@ -259,15 +303,25 @@ fn options(
     };
     o.allow_unbound_detector = allow_unbound_detector;
     o.allow_infinite_threshold = allow_infinite_threshold;
-    o
+    o.out_of_bounds = match out_of_bounds {
+        "reject" => f::OutOfBounds::Reject,
+        "score" => f::OutOfBounds::Score,
+        other => {
+            return Err(usage(format!(
+                "out_of_bounds={other:?}: \"reject\" (the default: a control outside the bounds is OOD) or \"score\""
+            )))
+        }
+    };
+    Ok(o)
 }
 
-/// Three arrays (z, u, z_pred): a tuple, or a mapping with those keys (an
-/// `np.load` of a latent file).
+/// Three arrays (z [n, Dz], u [n, Du], z_pred [n, Dz]): a tuple, or a
+/// mapping with those keys (an `np.load` of a latent file).
 fn transitions(
     py: Python<'_>,
     value: &Bound<'_, PyAny>,
     what: &str,
+    (dz, du): (usize, usize),
 ) -> PyResult<[(Vec<f32>, usize); 3]> {
     let get = |i: usize, key: &str| -> PyResult<Bound<'_, PyAny>> {
         if let Ok(d) = value.downcast::<PyDict>() {
@@ -280,17 +334,31 @@ fn transitions(
         }
         value.get_item(i)
     };
-    Ok([
-        floats(py, &get(0, "z")?, &format!("{what}.z"), 2)?,
-        floats(py, &get(1, "u")?, &format!("{what}.u"), 2)?,
-        floats(py, &get(2, "z_pred")?, &format!("{what}.z_pred"), 2)?,
-    ])
+    let t = [
+        floats(py, &get(0, "z")?, &format!("{what}.z"), Want::Rows(dz))?,
+        floats(py, &get(1, "u")?, &format!("{what}.u"), Want::Rows(du))?,
+        floats(
+            py,
+            &get(2, "z_pred")?,
+            &format!("{what}.z_pred"),
+            Want::Rows(dz),
+        )?,
+    ];
+    if t[1].1 != t[0].1 || t[2].1 != t[0].1 {
+        return Err(usage(format!(
+            "`{what}` holds {} z, {} u and {} z_pred rows; one of each per transition",
+            t[0].1, t[1].1, t[2].1
+        )));
+    }
+    Ok(t)
 }
 
-fn view<'a>(t: &'a [(Vec<f32>, usize); 3], what: &str) -> PyResult<Transitions<'a>> {
-    let n = t[0].1;
-    let (dz, du) = (t[0].0.len() / n.max(1), t[1].0.len() / n.max(1));
-    Transitions::new(n, dz, du, &t[0].0, &t[1].0, &t[2].0)
+fn view<'a>(
+    t: &'a [(Vec<f32>, usize); 3],
+    what: &str,
+    (dz, du): (usize, usize),
+) -> PyResult<Transitions<'a>> {
+    Transitions::new(t[0].1, dz, du, &t[0].0, &t[1].0, &t[2].0)
         .map_err(|e| usage(format!("`{what}`: {}", e.message)))
 }
 
@@ -307,7 +375,8 @@ impl Filter {
     /// they belong together, and warms up.
     #[staticmethod]
     #[pyo3(signature = (bundle, detector, *, plugin_dirs = None, onnx_threads = 1, surrogate_threads = 1,
-                        allow_unbound_detector = false, allow_infinite_threshold = false))]
+                        allow_unbound_detector = false, allow_infinite_threshold = false,
+                        out_of_bounds = "reject"))]
     #[allow(clippy::too_many_arguments)]
     fn open(
         py: Python<'_>,
@@ -318,6 +387,7 @@ impl Filter {
         surrogate_threads: usize,
         allow_unbound_detector: bool,
         allow_infinite_threshold: bool,
+        out_of_bounds: &str,
     ) -> PyResult<Filter> {
         let o = options(
             plugin_dirs,
@@ -325,7 +395,8 @@ impl Filter {
             surrogate_threads,
             allow_unbound_detector,
             allow_infinite_threshold,
-        );
+            out_of_bounds,
+        )?;
         let inner = py
             .allow_threads(|| f::Filter::open(&bundle, &detector, &o))
             .map_err(err)?;
@@ -339,7 +410,8 @@ impl Filter {
     /// `alphas`, in memory: no files. `config` is the plugin's config.
     #[staticmethod]
     #[pyo3(signature = (bundle, plugin, train, calibration, alphas, *, config = None, seed = 0,
-                        plugin_dirs = None, onnx_threads = 1, surrogate_threads = 1))]
+                        plugin_dirs = None, onnx_threads = 1, surrogate_threads = 1,
+                        allow_infinite_threshold = false, out_of_bounds = "reject"))]
     #[allow(clippy::too_many_arguments)]
     fn fit(
         py: Python<'_>,
@@ -353,29 +425,46 @@ impl Filter {
         plugin_dirs: Option<Vec<PathBuf>>,
         onnx_threads: usize,
         surrogate_threads: usize,
+        allow_infinite_threshold: bool,
+        out_of_bounds: &str,
     ) -> PyResult<Filter> {
         let config = match config {
             None => "{}".to_owned(),
             Some(c) => py.import("json")?.call_method1("dumps", (c,))?.extract()?,
         };
-        let train = transitions(py, train, "train")?;
-        let cal = transitions(py, calibration, "calibration")?;
         let alphas = alphas
             .into_iter()
             .map(level)
             .collect::<PyResult<Vec<_>>>()?;
-        let o = options(plugin_dirs, onnx_threads, surrogate_threads, false, false);
-        let (train_view, cal_view) = (view(&train, "train")?, view(&cal, "calibration")?);
-        let inner = py
+        let o = options(
+            plugin_dirs,
+            onnx_threads,
+            surrogate_threads,
+            false,
+            allow_infinite_threshold,
+            out_of_bounds,
+        )?;
+        let b = py
             .allow_threads(|| {
-                let registry = o.plugins.registry(o.allow_world_writable);
-                let lib = registry.get(plugin)?;
-                let b = Bundle::open(
+                Bundle::open(
                     &bundle,
                     BundleOptions {
                         intra_threads: onnx_threads,
                     },
-                )?;
+                )
+            })
+            .map_err(err)?;
+        let dims = (b.dz(), b.du());
+        let train = transitions(py, train, "train", dims)?;
+        let cal = transitions(py, calibration, "calibration", dims)?;
+        let (train_view, cal_view) = (
+            view(&train, "train", dims)?,
+            view(&cal, "calibration", dims)?,
+        );
+        let inner = py
+            .allow_threads(|| {
+                let registry = o.plugins.registry(o.allow_world_writable);
+                let lib = registry.get(plugin)?;
                 let spec = f::FitSpec {
                     config: &config,
                     seed,
@@ -438,14 +527,14 @@ impl Filter {
         candidates: &Bound<'py, PyAny>,
         alpha: f64,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let (z, _) = floats(py, z, "z", 1)?;
-        let spec = Spec::read(py, candidates)?;
+        let info = self.inner.info();
+        let (z, _) = floats(py, z, "z", Want::Vector(info.dz))?;
+        let spec = Spec::read(py, candidates, info.du)?;
         let a = level(alpha)?;
         let inner = Arc::clone(&self.inner);
         let s = py
             .allow_threads(move || inner.score_controls(&z, &spec.get(), a))
             .map_err(err)?;
-        let info = self.inner.info();
         let out = PyDict::new(py);
         out.set_item("controls", matrix(py, &s.controls, info.du)?)?;
         out.set_item("z_pred", matrix(py, &s.z_pred, info.dz)?)?;
@@ -468,9 +557,10 @@ impl Filter {
         candidates: &Bound<'_, PyAny>,
         alpha: f64,
     ) -> PyResult<Decision> {
-        let (z, _) = floats(py, z, "z", 1)?;
-        let (u, _) = floats(py, u_ref, "u_ref", 1)?;
-        let spec = Spec::read(py, candidates)?;
+        let info = self.inner.info();
+        let (z, _) = floats(py, z, "z", Want::Vector(info.dz))?;
+        let (u, _) = floats(py, u_ref, "u_ref", Want::Vector(info.du))?;
+        let spec = Spec::read(py, candidates, info.du)?;
         let a = level(alpha)?;
         let inner = Arc::clone(&self.inner);
         let d = py
@@ -489,9 +579,15 @@ impl Filter {
         candidates: &Bound<'_, PyAny>,
         alpha: f64,
     ) -> PyResult<Vec<Decision>> {
-        let (z, _) = floats(py, z, "z", 2)?;
-        let (u, _) = floats(py, u_ref, "u_ref", 2)?;
-        let spec = Spec::read(py, candidates)?;
+        let info = self.inner.info();
+        let (z, n) = floats(py, z, "z", Want::Rows(info.dz))?;
+        let (u, m) = floats(py, u_ref, "u_ref", Want::Rows(info.du))?;
+        if n != m {
+            return Err(usage(format!(
+                "`z` holds {n} states and `u_ref` {m} controls: one reference control per state"
+            )));
+        }
+        let spec = Spec::read(py, candidates, info.du)?;
         let a = level(alpha)?;
         let inner = Arc::clone(&self.inner);
         let out = py
@@ -510,8 +606,9 @@ impl Filter {
         candidates: &Bound<'_, PyAny>,
         alpha: f64,
     ) -> PyResult<(bool, usize, f32)> {
-        let (z, _) = floats(py, z, "z", 1)?;
-        let spec = Spec::read(py, candidates)?;
+        let info = self.inner.info();
+        let (z, _) = floats(py, z, "z", Want::Vector(info.dz))?;
+        let spec = Spec::read(py, candidates, info.du)?;
         let a = level(alpha)?;
         let inner = Arc::clone(&self.inner);
         let c = py
@@ -526,7 +623,7 @@ impl Filter {
             b.manifest
                 .observations
                 .iter()
-                .map(|o| (o.name.clone(), o.dtype.clone()))
+                .map(|o| (o.name.clone(), o.dtype.clone(), o.shape.clone()))
                 .collect()
         });
         Observer {
@@ -552,7 +649,7 @@ impl Filter {
 #[pyclass(module = "oodtool")]
 struct Observer {
     inner: f::Observer<Arc<f::Filter>>,
-    dtypes: Vec<(String, Dtype)>,
+    dtypes: Vec<(String, Dtype, Vec<usize>)>,
 }
 
 enum Owned {
@@ -585,15 +682,19 @@ impl Observer {
             )));
         }
         let mut owned = Vec::new();
-        for (a, (name, dtype)) in arrays.iter().zip(&self.dtypes) {
+        for (a, (name, dtype, shape)) in arrays.iter().zip(&self.dtypes) {
+            let what = format!("observation {name}");
             owned.push(match dtype {
-                Dtype::Float32 => Owned::F32(floats(py, a, name, 0)?.0),
+                Dtype::Float32 => Owned::F32(floats(py, a, &what, Want::Exact(shape))?.0),
                 Dtype::Uint8 => {
                     let arr = a.downcast::<numpy::PyArrayDyn<u8>>().map_err(|_| {
                         usage(format!(
                             "observation `{name}` must be a uint8 array, as the bundle declares"
                         ))
                     })?;
+                    // A channels-first frame has the right element count
+                    // and would encode to garbage: the shape must match.
+                    Want::Exact(shape).check(&what, arr.shape())?;
                     let np = py.import("numpy")?;
                     let c = np.call_method1("ascontiguousarray", (arr,))?;
                     let c = c.downcast_into::<numpy::PyArrayDyn<u8>>()?;
@@ -602,7 +703,8 @@ impl Observer {
                 }
             });
         }
-        let (u, _) = floats(py, u_prev, "u_prev", 1)?;
+        let du = self.inner.filter().info().du;
+        let (u, _) = floats(py, u_prev, "u_prev", Want::Vector(du))?;
         let observer = &mut self.inner;
         let z = py
             .allow_threads(move || {
@@ -640,6 +742,7 @@ fn _oodtool(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Uniform>()?;
     m.add_class::<Discrete>()?;
     m.add_function(wrap_pyfunction!(use_onnxruntime, m)?)?;
+    m.add_function(wrap_pyfunction!(use_package_plugins, m)?)?;
     m.add("OodError", m.py().get_type::<OodError>())?;
     m.add("UsageError", m.py().get_type::<UsageError>())?;
     m.add(
@@ -647,5 +750,6 @@ fn _oodtool(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.py().get_type::<AlphaNotCalibrated>(),
     )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("MAX_CANDIDATES", f::MAX_CANDIDATES)?;
     Ok(())
 }

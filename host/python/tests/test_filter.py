@@ -108,7 +108,7 @@ def test_inputs_are_converted_or_refused_clearly(work, filt):
     )
     with pytest.raises(oodtool.UsageError, match="numbers"):
         filt.filter(np.array(["a"] * 8), log["u"][0], oodtool.Uniform(8), 0.1)
-    with pytest.raises(oodtool.UsageError, match="z holds"):
+    with pytest.raises(oodtool.UsageError, match=r"`z` must have shape \[8\]; it has shape \[3\]"):
         filt.filter(z32[:3], log["u"][0], oodtool.Uniform(8), 0.1)
     with pytest.raises(oodtool.AlphaNotCalibrated, match="not calibrated"):
         filt.filter(z32, log["u"][0], oodtool.Uniform(8), 0.37)

@@ -8,6 +8,11 @@ use rand::{rngs::StdRng, Rng, SeedableRng};
 use crate::world_model::manifest::Control;
 use crate::{Error, Result};
 
+/// The most candidate controls one state may have. A planner samples tens
+/// to hundreds; far more than this is a mistake (a count read from the
+/// wrong field) whose allocation would abort the process rather than fail.
+pub const MAX_CANDIDATES: usize = 1 << 16;
+
 /// Which controls a verb scores besides the reference.
 #[derive(Debug, Clone, Copy)]
 pub enum Candidates<'a> {
@@ -47,6 +52,15 @@ pub fn uniform(control: &Control, k: usize, seed: u64, index: usize) -> Vec<f32>
     out
 }
 
+fn check_count(k: usize) -> Result<usize> {
+    if k > MAX_CANDIDATES {
+        return Err(Error::Usage(format!(
+            "{k} candidate controls a state: at most {MAX_CANDIDATES}"
+        )));
+    }
+    Ok(k)
+}
+
 impl Candidates<'_> {
     /// The candidate controls for state `index`, row-major [K, Du].
     pub(crate) fn controls(&self, control: &Control, index: usize) -> Result<Cow<'_, [f32]>> {
@@ -59,6 +73,7 @@ impl Candidates<'_> {
                         set.len()
                     )));
                 }
+                check_count(set.len() / du)?;
                 Ok(Cow::Borrowed(set))
             }
             Candidates::Uniform { k, seed } => {
@@ -67,6 +82,7 @@ impl Candidates<'_> {
                         "the bundle declares a discrete control space: use Candidates::Discrete, not uniform samples".into(),
                     ));
                 }
+                check_count(k)?;
                 Ok(Cow::Owned(uniform(control, k, seed, index)))
             }
             Candidates::Discrete => control.discrete_flat().map(Cow::Owned).ok_or_else(|| {
@@ -75,6 +91,22 @@ impl Candidates<'_> {
                         .into(),
                 )
             }),
+        }
+    }
+
+    /// How many candidates each state gets, checked against
+    /// [`MAX_CANDIDATES`] without drawing them (for sizing buffers).
+    pub fn count(&self, control: &Control) -> Result<usize> {
+        match *self {
+            Candidates::Uniform { k, .. } => {
+                if control.discrete.is_some() {
+                    return Err(Error::Usage(
+                        "the bundle declares a discrete control space: use Candidates::Discrete, not uniform samples".into(),
+                    ));
+                }
+                check_count(k)
+            }
+            _ => Ok(self.controls(control, 0)?.len() / control.dim),
         }
     }
 
@@ -120,5 +152,23 @@ mod tests {
             4
         );
         assert!(Candidates::Discrete.controls(&c, 0).is_err());
+    }
+
+    #[test]
+    fn candidate_counts_are_capped_before_anything_is_drawn() {
+        let c = control();
+        let huge = Candidates::Uniform {
+            k: 1_000_000_000,
+            seed: 0,
+        };
+        let e = huge.controls(&c, 0).unwrap_err();
+        assert!(e.to_string().contains("at most 65536"), "{e}");
+        assert!(huge.count(&c).is_err());
+        let k = Candidates::Uniform {
+            k: MAX_CANDIDATES,
+            seed: 0,
+        };
+        assert_eq!(k.count(&c).unwrap(), MAX_CANDIDATES);
+        assert_eq!(Candidates::Explicit(&[0.0; 6]).count(&c).unwrap(), 3);
     }
 }

@@ -53,7 +53,8 @@ impl Lookahead {
 impl Filter {
     /// The safety filter over an imagined rollout: each control's score is
     /// the largest score along its rollout (+inf where a transition could
-    /// not be scored), and the decision follows the one-step rule on those
+    /// not be scored, or its control is outside the bounds under
+    /// [`super::OutOfBounds::Reject`]), and the decision follows the one-step rule on those
     /// scores: `u_ref` is kept when its rollout stays at or below tau,
     /// otherwise the candidate whose rollout scores lowest is named. The
     /// reference's p-value is that of its rollout's worst transition.
@@ -102,7 +103,7 @@ impl Filter {
         let out = self.run(&rows)?;
         let mut warnings = rows.warnings;
         warnings.extend(Self::unscored(&out.scored, 0..m));
-        let mut risk: Vec<f32> = (0..m).map(|j| row_score(&out.scored, j)).collect();
+        let mut risk: Vec<f32> = (0..m).map(|j| out.rank(j)).collect();
         let mut states = out.z_pred;
         for _ in 1..lookahead.horizon {
             let mut rows = Rows {
@@ -134,7 +135,7 @@ impl Filter {
             let mut next = Vec::with_capacity(m * dz);
             for (j, r) in risk.iter_mut().enumerate() {
                 let range = j * per..(j + 1) * per;
-                let scores: Vec<f32> = range.clone().map(|i| row_score(&out.scored, i)).collect();
+                let scores: Vec<f32> = range.clone().map(|i| out.rank(i)).collect();
                 let pick = range.start + argmin(&scores);
                 *r = r.max(scores[pick - range.start]);
                 next.extend_from_slice(&out.z_pred[pick * dz..(pick + 1) * dz]);
@@ -171,14 +172,5 @@ impl Filter {
             tau: threshold.tau,
             warnings,
         })
-    }
-}
-
-/// Row `i`'s score, +inf where it could not be scored.
-fn row_score(scored: &crate::scoring::Scored, i: usize) -> f32 {
-    if scored.failed[i] || scored.scores[i].is_nan() {
-        f32::INFINITY
-    } else {
-        scored.scores[i]
     }
 }

@@ -73,19 +73,72 @@ fn require(t: &Transitions<'_>, dz: usize, du: usize, what: &str) -> Result<()> 
     Ok(())
 }
 
+/// Rows checked against the dynamics per set: enough to catch a `z_pred`
+/// of another model or of the wrong column, cheap beside the fit.
+const DYNAMICS_SAMPLE: usize = 64;
+
+/// Largest |z_pred - F(z, u)| / (1 + |F(z, u)|) accepted: latents encoded
+/// by the same graphs elsewhere (JAX, PyTorch, another ONNX Runtime build)
+/// differ by float rounding, far below this.
+const DYNAMICS_TOLERANCE: f32 = 1e-3;
+
+/// Refuses a set whose `z_pred` is not what the bundle's dynamics predict
+/// from its `(z, u)`, on rows spread evenly over the set: the surrogate
+/// would learn successors the filter never scores.
+fn check_dynamics(bundle: &mut Bundle, t: &Transitions<'_>, what: &str) -> Result<()> {
+    let n = t.len();
+    let m = n.min(DYNAMICS_SAMPLE);
+    let idx: Vec<usize> = (0..m).map(|j| j * n / m).collect();
+    let z: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| t.z_row(i).iter().copied())
+        .collect();
+    let u: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| t.u_row(i).iter().copied())
+        .collect();
+    let predicted = bundle.predict(m, &z, &u)?;
+    let dz = t.dz();
+    let bad: Vec<usize> = idx
+        .iter()
+        .zip(predicted.chunks_exact(dz))
+        .filter(|(&i, f)| {
+            t.z_pred_row(i)
+                .iter()
+                .zip(f.iter())
+                .any(|(a, b)| (a - b).abs() > DYNAMICS_TOLERANCE * (1.0 + b.abs()))
+        })
+        .map(|(&i, _)| i)
+        .collect();
+    if bad.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<String> = bad.iter().take(5).map(usize::to_string).collect();
+    Err(Error::Usage(format!(
+        "the {what} set's `z_pred` is not the bundle's dynamics F(z, u) at {} of the {m} rows checked (rows {}{}): \
+         it must be the bundle's one-step prediction from each row's z and u, as `oodtool encode` writes it",
+        bad.len(),
+        shown.join(", "),
+        if bad.len() > 5 { ", ..." } else { "" }
+    )))
+}
+
 impl Filter {
     /// Fits the plugin's surrogate on `spec.train`, calibrates it on
     /// `spec.calibration` at `spec.alphas`, and binds it to `bundle`.
     pub fn fit(
-        bundle: Bundle,
+        mut bundle: Bundle,
         library: &PluginLibrary,
         spec: FitSpec<'_>,
         options: &FilterOptions,
     ) -> Result<Filter> {
+        options.threads.check()?;
         let name = library.info().name.clone();
         let (dz, du) = (bundle.dz(), bundle.du());
         require(&spec.train, dz, du, "training")?;
         require(&spec.calibration, dz, du, "calibration")?;
+        check_dynamics(&mut bundle, &spec.train, "training")?;
+        check_dynamics(&mut bundle, &spec.calibration, "calibration")?;
         let shared = crate::rowhash::shared_rows(
             &crate::rowhash::fingerprints(&spec.train),
             &spec.calibration,

@@ -40,11 +40,11 @@ use crate::world_model::manifest::Control;
 use crate::world_model::{Bundle, BundleOptions};
 use crate::{Error, Result};
 
-pub use candidates::{stream_seed, uniform, Candidates};
+pub use candidates::{stream_seed, uniform, Candidates, MAX_CANDIDATES};
 pub use lookahead::{Lookahead, Rollout, MAX_HORIZON, MAX_STEP_ROWS};
 pub use memory::{transitions, FitSpec};
 pub use observer::Observer;
-pub use options::{FilterOptions, PluginSearch, Threads};
+pub use options::{FilterOptions, OutOfBounds, PluginSearch, Threads};
 pub use verbs::{AvoidCheck, Choice, ControlScores, Decision, Warning};
 
 /// What the filter is made of, for logs and for the bindings.
@@ -68,12 +68,22 @@ pub struct Filter {
     calibration: Calibration,
     thresholds: Vec<Threshold>,
     notes: Vec<Warning>,
+    out_of_bounds: OutOfBounds,
 }
 
-/// Two alphas are the same calibrated level when they agree to rounding
-/// (0.1 typed by a user and 0.1 read back from JSON).
-fn same_alpha(a: Alpha, b: Alpha) -> bool {
-    (a.get() - b.get()).abs() <= 1e-12
+/// The relative distance within which an alpha asked for is the calibrated
+/// one: float32's rounding (a relative 6e-8), so that `np.float32(0.1)` or
+/// C's `0.1f` finds the level calibrated at 0.1, with room to spare and far
+/// below any difference between two levels anyone calibrates.
+pub const ALPHA_TOLERANCE: f64 = 1e-6;
+
+/// The calibrated level nearest to `asked`, if within [`ALPHA_TOLERANCE`].
+fn nearest_alpha(thresholds: &[Threshold], asked: Alpha) -> Option<&Threshold> {
+    let distance = |t: &Threshold| (t.alpha.get() - asked.get()).abs();
+    thresholds
+        .iter()
+        .filter(|t| distance(t) <= ALPHA_TOLERANCE * t.alpha.get())
+        .min_by(|a, b| distance(a).total_cmp(&distance(b)))
 }
 
 /// A poisoned lock only means another thread panicked while it held the
@@ -94,6 +104,7 @@ impl Filter {
     /// Opens the bundle at `bundle_dir` and the calibrated detector at
     /// `detector_dir`, checks that they belong together, and warms up.
     pub fn open(bundle_dir: &Path, detector_dir: &Path, options: &FilterOptions) -> Result<Filter> {
+        options.threads.check()?;
         let mut meta = detector::read_meta(detector_dir)?;
         let meta_path = detector_dir.join(detector::META_FILE);
         meta.check_calibration(detector_dir)?;
@@ -230,6 +241,7 @@ impl Filter {
             calibration,
             thresholds,
             notes,
+            out_of_bounds: options.out_of_bounds,
         })
     }
 
@@ -278,11 +290,11 @@ impl Filter {
         self.thresholds.iter().map(|t| t.alpha).collect()
     }
 
-    /// The threshold at a calibrated alpha; any other alpha is an error.
+    /// The threshold at a calibrated alpha: the calibrated level nearest to
+    /// `alpha` within a relative [`ALPHA_TOLERANCE`] (float32 rounding);
+    /// any other alpha is an error.
     pub fn threshold(&self, alpha: Alpha) -> Result<Threshold> {
-        self.thresholds
-            .iter()
-            .find(|t| same_alpha(t.alpha, alpha))
+        nearest_alpha(&self.thresholds, alpha)
             .copied()
             .ok_or_else(|| Error::AlphaNotCalibrated {
                 alpha: alpha.get(),

@@ -1,4 +1,5 @@
-//! How a filter finds its plugins and how many threads it may use.
+//! How a filter finds its plugins, how many threads it may use, and what it
+//! does with a control outside the bounds.
 
 use std::path::PathBuf;
 
@@ -50,6 +51,17 @@ pub struct Threads {
     pub surrogate: usize,
 }
 
+impl Threads {
+    /// Refuses a count above the SDK's cap: ONNX Runtime starts every
+    /// intra-op thread it is asked for, at once and unbounded.
+    pub fn check(&self) -> crate::Result<()> {
+        use oodtool_sdk::limits::threads;
+        threads("the ONNX Runtime thread count", self.onnx).map_err(crate::Error::Usage)?;
+        threads("the surrogate thread count", self.surrogate).map_err(crate::Error::Usage)?;
+        Ok(())
+    }
+}
+
 impl Default for Threads {
     fn default() -> Self {
         Threads {
@@ -57,6 +69,20 @@ impl Default for Threads {
             surrogate: 1,
         }
     }
+}
+
+/// What the verbs do with a control outside the bundle's bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OutOfBounds {
+    /// Count it as OOD whatever it scores: the model never saw a control
+    /// there, so no surrogate's low score is evidence of support (a kNN
+    /// distance in latent space can be small for a control the dynamics
+    /// extrapolate wildly). The reference is rejected, a candidate is
+    /// never chosen over an in-bounds one.
+    #[default]
+    Reject,
+    /// Score it like any other control, with a warning.
+    Score,
 }
 
 #[derive(Debug, Clone)]
@@ -81,6 +107,7 @@ pub struct FilterOptions {
     /// closed and the plugin instance is unusable from then on. A stuck
     /// plugin call cannot be preempted in-process (see `filter::deadline`).
     pub deadline: Option<std::time::Duration>,
+    pub out_of_bounds: OutOfBounds,
 }
 
 impl FilterOptions {
@@ -94,6 +121,7 @@ impl FilterOptions {
             allow_infinite_threshold: false,
             warm_up_rows: 65,
             deadline: None,
+            out_of_bounds: OutOfBounds::Reject,
         }
     }
 }

@@ -6,7 +6,7 @@ use std::fmt;
 
 use oodtool_sdk::Transitions;
 
-use super::{lock, Candidates, Filter};
+use super::{lock, Candidates, Filter, OutOfBounds};
 use crate::calibration::{Alpha, Threshold};
 use crate::scoring::{nonfinite_rows, Scored};
 use crate::{Error, Result};
@@ -15,8 +15,16 @@ use crate::{Error, Result};
 #[derive(Debug, Clone, PartialEq)]
 pub enum Warning {
     /// A control outside the bundle's bounds, where the model never saw
-    /// data; `candidate` is `None` for the reference control.
+    /// data; `candidate` is `None` for the reference control. `rejected`:
+    /// it counts as OOD whatever it scored ([`super::OutOfBounds::Reject`]).
     ControlOutOfBounds {
+        state: usize,
+        candidate: Option<usize>,
+        rejected: bool,
+    },
+    /// A control holding NaN or an infinity: it cannot be scored and counts
+    /// as OOD.
+    ControlNotFinite {
         state: usize,
         candidate: Option<usize>,
     },
@@ -33,22 +41,34 @@ pub enum Warning {
     WarmUp(String),
 }
 
+fn which(candidate: Option<usize>) -> String {
+    candidate.map_or_else(
+        || "the reference control".into(),
+        |c| format!("candidate {c}"),
+    )
+}
+
 impl fmt::Display for Warning {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Warning::ControlOutOfBounds {
                 state,
-                candidate: None,
+                candidate,
+                rejected,
             } => write!(
                 f,
-                "state {state}: the reference control lies outside the control bounds"
+                "state {state}: {} lies outside the control bounds{}",
+                which(*candidate),
+                if *rejected {
+                    " and counts as OOD"
+                } else {
+                    " (scored as asked)"
+                }
             ),
-            Warning::ControlOutOfBounds {
-                state,
-                candidate: Some(c),
-            } => write!(
+            Warning::ControlNotFinite { state, candidate } => write!(
                 f,
-                "state {state}: candidate {c} lies outside the control bounds"
+                "state {state}: {} holds NaN or an infinity and counts as OOD",
+                which(*candidate)
             ),
             Warning::Unscored { count, first_error } => write!(
                 f,
@@ -110,6 +130,16 @@ pub struct Decision {
     pub warnings: Vec<Warning>,
 }
 
+impl Decision {
+    /// Whether the planner should take its own fallback (brake, stop,
+    /// hand over): the reference was rejected and every candidate is OOD,
+    /// so the control named is only the least OOD. A kept reference needs
+    /// none, whatever the candidates scored: it is supported itself.
+    pub fn needs_fallback(&self) -> bool {
+        self.reference_rejected && self.all_ood
+    }
+}
+
 /// The avoid-set test at one state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AvoidCheck {
@@ -120,6 +150,11 @@ pub struct AvoidCheck {
     pub tau: f32,
     pub warnings: Vec<Warning>,
 }
+
+/// The most transitions one `filter_batch` call runs (states x (K + 1)):
+/// about 64 MiB of latents at Dz = 16, beyond which a planner should split
+/// its batch rather than the process abort on an allocation.
+pub const MAX_BATCH_ROWS: usize = 1 << 20;
 
 /// The lowest score's index, the lowest index among ties.
 pub(super) fn argmin(scores: &[f32]) -> usize {
@@ -139,31 +174,80 @@ pub(super) struct Rows {
     pub(super) warnings: Vec<Warning>,
 }
 
-/// Rows scored: z_pred and the scores, failures marked.
+/// Rows scored: z_pred and the scores, failures marked, and the rows whose
+/// control is outside the bounds and so OOD whatever they scored.
 pub(super) struct ScoredRows {
     pub(super) z_pred: Vec<f32>,
     pub(super) scored: Scored,
+    pub(super) outside: Vec<bool>,
+}
+
+impl ScoredRows {
+    /// Whether row `i` is OOD at `threshold`: unscored, outside the bounds
+    /// under the rejecting policy, or scored above tau.
+    pub(super) fn ood(&self, i: usize, threshold: &Threshold) -> bool {
+        self.scored.failed[i] || self.outside[i] || threshold.is_ood(self.scored.scores[i])
+    }
+
+    /// Row `i`'s score for ranking: +inf where it is unscored or outside
+    /// the bounds under the rejecting policy, so that such a control is
+    /// chosen only when nothing else is left.
+    pub(super) fn rank(&self, i: usize) -> f32 {
+        if self.scored.failed[i] || self.outside[i] || self.scored.scores[i].is_nan() {
+            f32::INFINITY
+        } else {
+            self.scored.scores[i]
+        }
+    }
 }
 
 impl Filter {
     pub(super) fn check_state(&self, z: &[f32], n: usize) -> Result<()> {
-        if z.len() != n * self.info.dz {
-            return Err(Error::Usage(format!(
-                "z holds {} values; expected {n} state(s) of Dz = {}",
-                z.len(),
-                self.info.dz
-            )));
+        let dz = self.info.dz;
+        if z.len() != n * dz {
+            return Err(Error::Usage(if n == 1 {
+                format!(
+                    "z holds {} values; one state of Dz = {dz} holds {dz}",
+                    z.len()
+                )
+            } else {
+                format!(
+                    "z holds {} values; {n} states of Dz = {dz} hold {}",
+                    z.len(),
+                    n * dz
+                )
+            }));
         }
         Ok(())
     }
 
-    pub(super) fn check_control(&self, u: &[f32], n: usize, what: &str) -> Result<()> {
-        if u.len() != n * self.info.du {
+    /// How many states of Dz a batch's z holds.
+    pub(super) fn count_states(&self, z: &[f32]) -> Result<usize> {
+        let dz = self.info.dz;
+        if !z.len().is_multiple_of(dz) {
             return Err(Error::Usage(format!(
-                "{what} holds {} values; expected {n} control(s) of Du = {}",
-                u.len(),
-                self.info.du
+                "z holds {} values, not a whole number of states of Dz = {dz}",
+                z.len()
             )));
+        }
+        Ok(z.len() / dz)
+    }
+
+    pub(super) fn check_control(&self, u: &[f32], n: usize, what: &str) -> Result<()> {
+        let du = self.info.du;
+        if u.len() != n * du {
+            return Err(Error::Usage(if n == 1 {
+                format!(
+                    "{what} holds {} values; one control of Du = {du} holds {du}",
+                    u.len()
+                )
+            } else {
+                format!(
+                    "{what} holds {} values; z holds {n} states, so {what} needs {n} controls of Du = {du} ({} values)",
+                    u.len(),
+                    n * du
+                )
+            }));
         }
         Ok(())
     }
@@ -178,10 +262,21 @@ impl Filter {
     ) {
         rows.z.extend_from_slice(z);
         rows.u.extend_from_slice(u);
-        if !self.info.control.in_bounds(u) {
+        if !u.iter().all(|x| x.is_finite()) {
             rows.warnings
-                .push(Warning::ControlOutOfBounds { state, candidate });
+                .push(Warning::ControlNotFinite { state, candidate });
+        } else if !self.info.control.in_bounds(u) {
+            rows.warnings.push(Warning::ControlOutOfBounds {
+                state,
+                candidate,
+                rejected: self.out_of_bounds == OutOfBounds::Reject,
+            });
         }
+    }
+
+    /// Whether `u` counts as OOD for lying outside the bounds.
+    pub(super) fn outside(&self, u: &[f32]) -> bool {
+        self.out_of_bounds == OutOfBounds::Reject && !self.info.control.in_bounds(u)
     }
 
     /// The dynamics, then the surrogate, failing closed row by row.
@@ -193,7 +288,12 @@ impl Filter {
             .map_err(|e| Error::Internal(e.to_string()))?;
         let skip = nonfinite_rows(&t);
         let scored = self.surrogate.score(&t, &skip);
-        Ok(ScoredRows { z_pred, scored })
+        let outside = rows.u.chunks_exact(du).map(|u| self.outside(u)).collect();
+        Ok(ScoredRows {
+            z_pred,
+            scored,
+            outside,
+        })
     }
 
     pub(super) fn unscored(scored: &Scored, range: std::ops::Range<usize>) -> Option<Warning> {
@@ -250,9 +350,7 @@ impl Filter {
         let out = self.run(&rows)?;
         let mut warnings = rows.warnings;
         warnings.extend(Self::unscored(&out.scored, 0..k));
-        let ood = (0..k)
-            .map(|i| out.scored.failed[i] || threshold.is_ood(out.scored.scores[i]))
-            .collect();
+        let ood = (0..k).map(|i| out.ood(i, &threshold)).collect();
         Ok(ControlScores {
             controls,
             z_pred: out.z_pred,
@@ -293,9 +391,15 @@ impl Filter {
     ) -> Result<Vec<Decision>> {
         let threshold = self.threshold(alpha)?;
         let (dz, du) = (self.info.dz, self.info.du);
-        let n = z.len() / dz;
-        self.check_state(z, n)?;
+        let n = self.count_states(z)?;
         self.check_control(u_ref, n, "u_ref")?;
+        let k = candidates.count(&self.info.control)?;
+        let total = n.checked_mul(k + 1).filter(|t| *t <= MAX_BATCH_ROWS);
+        if total.is_none() {
+            return Err(Error::Usage(format!(
+                "{n} states with {k} candidates each make more than {MAX_BATCH_ROWS} transitions a call; split the batch"
+            )));
+        }
         let shared = candidates
             .shared()
             .then(|| candidates.controls(&self.info.control, 0))
@@ -329,7 +433,9 @@ impl Filter {
         let out = self.run(&rows)?;
         let mut per_state: Vec<Vec<Warning>> = vec![Vec::new(); n];
         for w in rows.warnings {
-            if let Warning::ControlOutOfBounds { state, .. } = w {
+            if let Warning::ControlOutOfBounds { state, .. }
+            | Warning::ControlNotFinite { state, .. } = w
+            {
                 per_state[state].push(w);
             }
         }
@@ -339,13 +445,12 @@ impl Filter {
             let k = set.len() / du;
             let s = &out.scored;
             let reference_score = s.scores[start];
-            let reference_rejected = s.failed[start] || threshold.is_ood(reference_score);
+            let reference_rejected = out.ood(start, &threshold);
             let range = start + 1..start + 1 + k;
             let candidate_scores = s.scores[range.clone()].to_vec();
-            let best = argmin(&candidate_scores);
-            let all_ood = range
-                .clone()
-                .all(|r| s.failed[r] || threshold.is_ood(s.scores[r]));
+            let ranks: Vec<f32> = range.clone().map(|r| out.rank(r)).collect();
+            let best = argmin(&ranks);
+            let all_ood = range.clone().all(|r| out.ood(r, &threshold));
             warnings.extend(Self::unscored(s, start..range.end));
             let (choice, control) = if reference_rejected {
                 (
@@ -388,7 +493,20 @@ impl Filter {
                 "the avoid-set test needs at least one candidate control".into(),
             ));
         }
-        let best = argmin(&scores.scores);
+        let ranks: Vec<f32> = scores
+            .scores
+            .iter()
+            .zip(&scores.ood)
+            .zip(scores.controls.chunks_exact(self.info.du))
+            .map(|((&s, &ood), u)| {
+                if ood && self.outside(u) {
+                    f32::INFINITY
+                } else {
+                    s
+                }
+            })
+            .collect();
+        let best = argmin(&ranks);
         Ok(AvoidCheck {
             in_avoid_set: scores.ood.iter().all(|o| *o),
             best_candidate: best,

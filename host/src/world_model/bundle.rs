@@ -176,6 +176,9 @@ fn element(d: &Dtype) -> TensorElementType {
 
 impl Bundle {
     pub fn open(dir: &Path, opts: BundleOptions) -> Result<Bundle> {
+        // ONNX Runtime starts every intra-op thread it is asked for at once.
+        oodtool_sdk::limits::threads("the ONNX Runtime intra-op thread count", opts.intra_threads)
+            .map_err(Error::Usage)?;
         if !dir.is_dir() {
             return Err(Error::input(
                 dir,

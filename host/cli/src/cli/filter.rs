@@ -3,7 +3,7 @@ use std::path::PathBuf;
 use clap::Args;
 use oodtool::filter::audit::write_replay;
 use oodtool::filter::replay::{replay, ReplayCandidates};
-use oodtool::filter::{FilterOptions, PluginSearch, Threads};
+use oodtool::filter::{FilterOptions, OutOfBounds, PluginSearch, Threads};
 use oodtool::{Alpha, DiscoveryOptions, Filter};
 
 use super::{progress::Bars, PluginArgs};
@@ -64,6 +64,11 @@ pub struct FilterArgs {
     /// then keeps every reference control at that alpha.
     #[arg(long)]
     pub allow_infinite_threshold: bool,
+    /// Score a control outside the bundle's bounds like any other. By
+    /// default it counts as OOD whatever it scores: the model never saw a
+    /// control there.
+    #[arg(long)]
+    pub score_out_of_bounds: bool,
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
 }
@@ -83,6 +88,11 @@ pub fn run(args: FilterArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         allow_world_writable: plugins.allow_world_writable,
         allow_unbound_detector: args.allow_unbound_detector,
         allow_infinite_threshold: args.allow_infinite_threshold,
+        out_of_bounds: if args.score_out_of_bounds {
+            OutOfBounds::Score
+        } else {
+            OutOfBounds::Reject
+        },
         ..FilterOptions::with_plugin_dirs(Vec::<PathBuf>::new())
     };
     let filter = Filter::open(&args.model, &args.detector, &options)?;

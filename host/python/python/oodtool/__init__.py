@@ -6,11 +6,12 @@ step, whether a control is safe from here and, if not, which one is::
     import numpy as np, oodtool
     f = oodtool.Filter.open("bundle/", "detector/")
     d = f.filter(z, u_ref, oodtool.Uniform(k=16, seed=step), alpha=0.1)
-    u = fallback() if d.all_ood else d.control
+    u = fallback() if d.needs_fallback else d.control
 
 Arrays are converted to C-contiguous float32 (observations the bundle
 declares uint8 must be uint8); the GIL is released while a call runs.
-ONNX Runtime is the library of the ``onnxruntime`` package.
+ONNX Runtime is the library of the ``onnxruntime`` package; the built-in
+plugins (knn, fm, ensemble) ship in the package's ``plugins/`` folder.
 """
 
 import glob as _glob
@@ -31,6 +32,7 @@ from ._oodtool import (  # noqa: E402
     AlphaNotCalibrated,
     Decision,
     Discrete,
+    MAX_CANDIDATES,
     Filter,
     Observer,
     OodError,
@@ -38,14 +40,20 @@ from ._oodtool import (  # noqa: E402
     UsageError,
     __version__,
     use_onnxruntime,
+    use_package_plugins,
 )
 
 use_onnxruntime(_onnxruntime_library())
+# The built-in plugins ship inside the package; a call that names no
+# plugin_dirs searches them first, then OODTOOL_PLUGIN_PATH and the user's.
+_plugins = _os.path.join(_os.path.dirname(__file__), "plugins")
+use_package_plugins([_plugins] if _os.path.isdir(_plugins) else [])
 
 __all__ = [
     "AlphaNotCalibrated",
     "Decision",
     "Discrete",
+    "MAX_CANDIDATES",
     "Filter",
     "Observer",
     "OodError",

@@ -7,6 +7,7 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+MAX_CANDIDATES: int
 
 ArrayLike = npt.ArrayLike
 PathArg = Union[str, PathLike[str]]
@@ -48,6 +49,7 @@ class Decision:
     best_score: float
     tau: float
     all_ood: bool
+    needs_fallback: bool
     warnings: list[str]
 
 class Observer:
@@ -75,6 +77,7 @@ class Filter:
         surrogate_threads: int = 1,
         allow_unbound_detector: bool = False,
         allow_infinite_threshold: bool = False,
+        out_of_bounds: str = "reject",
     ) -> "Filter": ...
     @staticmethod
     def fit(
@@ -89,6 +92,8 @@ class Filter:
         plugin_dirs: Optional[Sequence[PathArg]] = None,
         onnx_threads: int = 1,
         surrogate_threads: int = 1,
+        allow_infinite_threshold: bool = False,
+        out_of_bounds: str = "reject",
     ) -> "Filter": ...
     def threshold(self, alpha: float) -> float: ...
     def p_value(self, score: float) -> float: ...
@@ -101,3 +106,4 @@ class Filter:
     def observer(self) -> Observer: ...
 
 def use_onnxruntime(path: PathArg) -> None: ...
+def use_package_plugins(dirs: Sequence[PathArg]) -> None: ...
