@@ -5,7 +5,7 @@ use ndarray::{Array1, Array2, Array3, Array4, Array5};
 
 use crate::dataset::Episode;
 use crate::render::Renderer;
-use crate::sim::{wrap_angle, U_MAX};
+use crate::sim::{wrap_angle, World, U_MAX};
 
 /// What the test part adds for the perturbation analysis.
 #[derive(Debug, Clone)]
@@ -52,9 +52,11 @@ pub fn perturbed_control(u: f64, d: f64) -> f64 {
 }
 
 /// Lays out the given episodes (in the order given) as rows, rendering each
-/// observation; with `du_levels`, adds the test part's perturbations.
+/// observation; with `du_levels`, adds the test part's perturbations, each
+/// perturbed successor stepped in `world`.
 pub fn build(
     episodes: &[&Episode],
+    world: &World,
     renderer: &Renderer,
     near_radius: f64,
     du_levels: Option<&[f64]>,
@@ -87,7 +89,7 @@ pub fn build(
             row += 1;
         }
     }
-    let perturbations = du_levels.map(|levels| perturb(episodes, renderer, levels, n));
+    let perturbations = du_levels.map(|levels| perturb(episodes, world, renderer, levels, n));
     SplitArrays {
         image: Array4::from_shape_vec((n, size, size, 3), image).expect("n frames"),
         u: Array2::from_shape_vec((n, 1), u).expect("n controls"),
@@ -100,7 +102,13 @@ pub fn build(
     }
 }
 
-fn perturb(episodes: &[&Episode], renderer: &Renderer, levels: &[f64], n: usize) -> Perturbations {
+fn perturb(
+    episodes: &[&Episode],
+    world: &World,
+    renderer: &Renderer,
+    levels: &[f64],
+    n: usize,
+) -> Perturbations {
     let size = renderer.size();
     let frame = renderer.frame_len();
     let p = levels.len();
@@ -119,7 +127,7 @@ fn perturb(episodes: &[&Episode], renderer: &Renderer, levels: &[f64], n: usize)
                 u_perturbed.push(perturbed as f32);
                 let at = (row * p + k) * frame;
                 renderer.render_into(
-                    &e.states[i].step(perturbed),
+                    &world.step(&e.states[i], perturbed),
                     &mut image_next_perturbed[at..at + frame],
                 );
             }

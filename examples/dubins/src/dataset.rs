@@ -1,13 +1,15 @@
 //! Episodes of the demonstrator, kept only when collision-free, and their
-//! split by episode into training, calibration and test parts.
+//! split by episode into training, calibration and test parts; or episodes
+//! of the random steering alone, cut before a collision, and in any world
+//! ([`GenerateConfig::in_world`]).
 
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 
-use crate::policy::{Demonstrator, Expert, Starts};
+use crate::policy::{Control, Demonstrator, Expert, Policy, RandomSteering, Starts};
 use crate::render::{self, RenderConfig};
-use crate::sim::{State, UNSAFE_RADIUS, U_MAX};
+use crate::sim::{State, World, U_MAX};
 use crate::{Error, Result};
 
 /// Episodes shorter than this (a start facing the arena edge) are redrawn:
@@ -22,10 +24,27 @@ pub const DEFAULT_EPISODES: usize = 900;
 pub const DEFAULT_STEPS: usize = 64;
 /// Within 0.4 m of the unsafe disk's edge.
 pub const DEFAULT_NEAR_RADIUS: f64 = 0.8;
+/// [`GenerateConfig::in_world`]'s `near` disk reaches this far beyond the
+/// obstacle's edge, m: [`DEFAULT_NEAR_RADIUS`] in the paper's world.
+pub const NEAR_MARGIN: f64 = 0.4;
 pub const DEFAULT_DU_LEVELS: [f64; 5] = [0.05, 0.1, 0.25, 0.5, 1.0];
 
 pub const SPLIT_NAMES: [&str; 3] = ["train", "cal", "test"];
 pub const SPLIT_FRACTIONS: [f64; 3] = [0.7, 0.15, 0.15];
+/// The one part of [`Layout::Single`].
+pub const SINGLE_NAME: &str = "all";
+
+/// Which files a data set is written as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Layout {
+    /// `train.npz`, `cal.npz` and `test.npz`, split by episode
+    /// ([`SPLIT_FRACTIONS`]); `test.npz` adds the control perturbations.
+    #[default]
+    Split,
+    /// `all.npz`: every episode in id order, the keys of `train.npz` (no
+    /// perturbations); a deployment log.
+    Single,
+}
 
 /// Everything that determines a data set; the same value gives the same
 /// bytes.
@@ -41,8 +60,14 @@ pub struct GenerateConfig {
     pub near_radius: f64,
     /// Control perturbations of the test part, rad/s.
     pub du_levels: Vec<f64>,
+    /// The expert and the starts must be fitted to `world`, as
+    /// [`GenerateConfig::in_world`] fits them.
     pub expert: Expert,
     pub starts: Starts,
+    /// The car's speed and the obstacle's radius.
+    pub world: World,
+    pub policy: Policy,
+    pub layout: Layout,
 }
 
 impl Default for GenerateConfig {
@@ -56,13 +81,31 @@ impl Default for GenerateConfig {
             du_levels: DEFAULT_DU_LEVELS.to_vec(),
             expert: Expert::default(),
             starts: Starts::default(),
+            world: World::default(),
+            policy: Policy::default(),
+            layout: Layout::default(),
         }
     }
 }
 
 impl GenerateConfig {
+    /// The defaults in `world`: its expert and starts, and the `near` disk
+    /// [`NEAR_MARGIN`] beyond its obstacle's edge. `in_world(World::default())`
+    /// is `GenerateConfig::default()`.
+    pub fn in_world(world: World) -> GenerateConfig {
+        GenerateConfig {
+            near_radius: world.obstacle_radius + NEAR_MARGIN,
+            expert: Expert::for_world(&world),
+            starts: Starts::for_world(&world),
+            world,
+            ..GenerateConfig::default()
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         self.render.validate()?;
+        self.world.validate()?;
+        let radius = self.world.obstacle_radius;
         if !(SPLIT_NAMES.len()..=1_000_000).contains(&self.episodes) {
             return Err(Error::config(format!(
                 "{} episodes: give 3 to 1000000, at least one for each of train, cal and test",
@@ -75,9 +118,9 @@ impl GenerateConfig {
                 self.steps
             )));
         }
-        if !(self.near_radius.is_finite() && self.near_radius > UNSAFE_RADIUS) {
+        if !(self.near_radius.is_finite() && self.near_radius > radius) {
             return Err(Error::config(format!(
-                "near radius {}: give a distance in metres beyond the unsafe disk's radius {UNSAFE_RADIUS}",
+                "near radius {}: give a distance in metres beyond the unsafe disk's radius {radius}",
                 self.near_radius
             )));
         }
@@ -105,8 +148,15 @@ impl GenerateConfig {
             )));
         }
         let s = &self.starts;
+        if e.obstacle_radius != radius || s.obstacle_radius != radius {
+            return Err(Error::config(format!(
+                "the expert's ({}) or the starts' ({}) obstacle radius is not the world's {radius}: \
+                 fit them with GenerateConfig::in_world",
+                e.obstacle_radius, s.obstacle_radius
+            )));
+        }
         if !((0.0..=1.0).contains(&s.aimed_fraction)
-            && UNSAFE_RADIUS < s.ring.0
+            && radius < s.ring.0
             && s.ring.0 <= s.ring.1
             && s.aim_spread >= 0.0
             && s.clearance >= 0.0)
@@ -145,14 +195,14 @@ pub enum Outcome {
     /// The next state would have been inside the unsafe disk.
     Collided,
     TooShort,
+    /// Kept, ended before the step that would have entered the unsafe disk
+    /// ([`Policy::Random`] only).
+    Cut,
 }
 
-/// Runs the demonstrator from `start` for at most `steps` steps. It stops
-/// before the car would leave the arena, counting the whole drawn car (see
-/// [`render::in_view`]), so that every observation shows its heading; an
-/// episode that would enter the unsafe disk is rejected whole rather than
-/// cut, because its last steps are exactly the unsafe demonstrations the
-/// data must not contain.
+/// Runs the demonstrator from `start` for at most `steps` steps in the
+/// paper's world: [`simulate_in`] with the default [`World`] and
+/// [`Policy::Demonstrator`].
 pub fn simulate(
     id: usize,
     start: State,
@@ -160,7 +210,40 @@ pub fn simulate(
     expert: Expert,
     rng: &mut StdRng,
 ) -> (Outcome, Episode) {
+    simulate_in(
+        &World::default(),
+        Policy::Demonstrator,
+        expert,
+        id,
+        start,
+        steps,
+        rng,
+    )
+}
+
+/// Runs `policy` from `start` in `world` for at most `steps` steps. It
+/// stops before the car would leave the arena, counting the whole drawn car
+/// (see [`render::in_view`]), so that every observation shows its heading.
+///
+/// The demonstrator's episode that would enter the unsafe disk is rejected
+/// whole rather than cut ([`Outcome::Collided`]), because its last steps are
+/// exactly the unsafe demonstrations the data must not contain. The random
+/// policy's is cut instead ([`Outcome::Cut`]): it ends, as at the arena's
+/// edge, with the last step whose successor is still outside the disk, so
+/// every recorded transition is safe and the data keep the policy's own
+/// approach to the obstacle. `expert` is used by the demonstrator only.
+pub fn simulate_in(
+    world: &World,
+    policy: Policy,
+    expert: Expert,
+    id: usize,
+    start: State,
+    steps: usize,
+    rng: &mut StdRng,
+) -> (Outcome, Episode) {
     let mut demonstrator = Demonstrator::new(expert);
+    let mut random = RandomSteering::default();
+    let mut cut = false;
     let mut episode = Episode {
         id,
         states: vec![start],
@@ -172,9 +255,19 @@ pub fn simulate(
     }
     let mut s = start;
     for _ in 0..steps {
-        let c = demonstrator.act(&s, rng);
-        let next = s.step(c.u);
-        if next.is_unsafe() {
+        let c = match policy {
+            Policy::Demonstrator => demonstrator.act(&s, rng),
+            Policy::Random => Control {
+                u: random.act(rng),
+                expert: false,
+            },
+        };
+        let next = world.step(&s, c.u);
+        if world.is_unsafe(&next) {
+            if policy == Policy::Random {
+                cut = true;
+                break;
+            }
             return (Outcome::Collided, episode);
         }
         if !render::in_view(&next) {
@@ -187,6 +280,8 @@ pub fn simulate(
     }
     let outcome = if episode.len() < MIN_EPISODE_STEPS {
         Outcome::TooShort
+    } else if cut {
+        Outcome::Cut
     } else {
         Outcome::Kept
     };
@@ -200,6 +295,8 @@ pub struct Episodes {
     pub episodes: Vec<Episode>,
     pub collided: usize,
     pub too_short: usize,
+    /// Kept episodes that end before a collision ([`Policy::Random`]).
+    pub cut: usize,
 }
 
 pub fn generate_episodes(config: &GenerateConfig) -> Result<Episodes> {
@@ -209,13 +306,28 @@ pub fn generate_episodes(config: &GenerateConfig) -> Result<Episodes> {
         episodes: Vec::with_capacity(config.episodes),
         collided: 0,
         too_short: 0,
+        cut: 0,
     };
     for id in 0..config.episodes {
         let mut kept = None;
         for _ in 0..MAX_DRAWS {
             let start = config.starts.sample(&mut rng);
-            match simulate(id, start, config.steps, config.expert, &mut rng) {
+            let drawn = simulate_in(
+                &config.world,
+                config.policy,
+                config.expert,
+                id,
+                start,
+                config.steps,
+                &mut rng,
+            );
+            match drawn {
                 (Outcome::Kept, e) => {
+                    kept = Some(e);
+                    break;
+                }
+                (Outcome::Cut, e) => {
+                    out.cut += 1;
                     kept = Some(e);
                     break;
                 }

@@ -1,8 +1,8 @@
-//! Writing the data set folder: `train.npz`, `cal.npz`, `test.npz` and
-//! `meta.json`. Every file is written under a temporary name in the folder
-//! and renamed into place only once all of them are complete, so a failure
-//! while generating or writing leaves no half-written file and the files of
-//! an earlier run as they were.
+//! Writing the data set folder: `train.npz`, `cal.npz`, `test.npz` (or,
+//! with [`Layout::Single`], `all.npz`) and `meta.json`. Every file is
+//! written under a temporary name in the folder and renamed into place only
+//! once all of them are complete, so a failure while generating or writing
+//! leaves no half-written file and the files of an earlier run as they were.
 
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
@@ -13,7 +13,7 @@ use zip::write::SimpleFileOptions;
 use zip::{CompressionMethod, DateTime};
 
 use crate::arrays::{self, SplitArrays};
-use crate::dataset::{self, GenerateConfig, SPLIT_FRACTIONS, SPLIT_NAMES};
+use crate::dataset::{self, GenerateConfig, Layout, SINGLE_NAME, SPLIT_FRACTIONS, SPLIT_NAMES};
 use crate::render::{self, Renderer};
 use crate::{policy, sim, Error, Result};
 
@@ -38,19 +38,30 @@ pub struct Summary {
     pub collided: usize,
     /// Draws thrown away because they left the arena within a few steps.
     pub too_short: usize,
+    /// Kept episodes that end before a collision (the random policy's).
+    pub cut: usize,
 }
 
 /// Generates the data set `config` describes into `dir` (created if
 /// missing), replacing the files of an earlier run.
 pub fn write_dataset(dir: &Path, config: &GenerateConfig) -> Result<Summary> {
     config.validate()?;
-    let renderer = Renderer::new(config.render)?;
+    let renderer = Renderer::for_world(config.render, &config.world)?;
     let drawn = dataset::generate_episodes(config)?;
-    let parts = dataset::split_episodes(drawn.episodes.len(), config.seed);
+    // Each part: its name, its episode ids and whether it is the test part.
+    let parts: Vec<(&'static str, Vec<usize>, bool)> = match config.layout {
+        Layout::Split => SPLIT_NAMES
+            .into_iter()
+            .zip(dataset::split_episodes(drawn.episodes.len(), config.seed))
+            .zip([false, false, true])
+            .map(|((name, ids), is_test)| (name, ids, is_test))
+            .collect(),
+        Layout::Single => vec![(SINGLE_NAME, (0..drawn.episodes.len()).collect(), false)],
+    };
     fs::create_dir_all(dir).map_err(|e| Error::io(dir, "cannot create the folder", e))?;
     // Caught before anything is written: a rename over a folder fails, and
     // failing there would leave the earlier parts replaced and the rest not.
-    let names = SPLIT_NAMES.iter().map(|n| format!("{n}.npz"));
+    let names = parts.iter().map(|(n, _, _)| format!("{n}.npz"));
     for target in names.chain(["meta.json".to_owned()]) {
         let target = dir.join(target);
         if target.is_dir() {
@@ -63,10 +74,16 @@ pub fn write_dataset(dir: &Path, config: &GenerateConfig) -> Result<Summary> {
 
     let mut staging = Staging::default();
     let mut summaries = Vec::new();
-    for ((name, ids), is_test) in SPLIT_NAMES.iter().zip(&parts).zip([false, false, true]) {
+    for &(name, ref ids, is_test) in &parts {
         let episodes: Vec<_> = ids.iter().map(|&i| &drawn.episodes[i]).collect();
         let levels = is_test.then_some(config.du_levels.as_slice());
-        let split = arrays::build(&episodes, &renderer, config.near_radius, levels);
+        let split = arrays::build(
+            &episodes,
+            &config.world,
+            &renderer,
+            config.near_radius,
+            levels,
+        );
         let path = dir.join(format!("{name}.npz"));
         let tmp = staging.add(&path);
         write_npz(&tmp, &split).map_err(|e| e.at(&path))?;
@@ -83,6 +100,7 @@ pub fn write_dataset(dir: &Path, config: &GenerateConfig) -> Result<Summary> {
         meta,
         collided: drawn.collided,
         too_short: drawn.too_short,
+        cut: drawn.cut,
     })
 }
 
@@ -218,20 +236,26 @@ impl Drop for Staging {
 fn meta_json(config: &GenerateConfig, drawn: &dataset::Episodes, parts: &[PartSummary]) -> String {
     let e = &config.expert;
     let s = &config.starts;
-    let value = serde_json::json!({
+    let (fractions, du_levels): (&[f64], &[f64]) = match config.layout {
+        Layout::Split => (&SPLIT_FRACTIONS, &config.du_levels),
+        // One part, and no perturbations in it.
+        Layout::Single => (&[1.0], &[]),
+    };
+    let mut value = serde_json::json!({
         "generator": concat!("oodtool-dubins ", env!("CARGO_PKG_VERSION")),
         "seed": config.seed,
         "episodes": config.episodes,
         "max_steps": config.steps,
         "min_steps": dataset::MIN_EPISODE_STEPS,
         "near_radius": config.near_radius,
-        "du_levels": config.du_levels,
-        "split_fractions": SPLIT_FRACTIONS,
+        "du_levels": du_levels,
+        "split_fractions": fractions,
+        "policy": config.policy.name(),
         "physics": {
-            "speed": sim::SPEED,
+            "speed": config.world.speed,
             "dt": sim::DT,
             "u_max": sim::U_MAX,
-            "unsafe_radius": sim::UNSAFE_RADIUS,
+            "unsafe_radius": config.world.obstacle_radius,
             "arena_half_width": sim::ARENA_HALF_WIDTH,
         },
         "render": {
@@ -265,6 +289,10 @@ fn meta_json(config: &GenerateConfig, drawn: &dataset::Episodes, parts: &[PartSu
             "expert_fraction": p.expert_fraction,
         })).collect::<Vec<_>>(),
     });
+    if config.policy == policy::Policy::Random {
+        // Kept, not discarded: episodes that end before the step into the disk.
+        value["cut_before_collision"] = drawn.cut.into();
+    }
     let mut text = serde_json::to_string_pretty(&value).expect("JSON values always serialize");
     text.push('\n');
     text

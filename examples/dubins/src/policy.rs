@@ -4,11 +4,44 @@
 //! This is what gives the data the shape of the paper's Figure 2: far from
 //! the obstacle the controls are diverse, near it they are nearly a function
 //! of the state, because only the expert's hard turn keeps an episode safe.
+//!
+//! The expert and the start states are the paper's world's by default;
+//! [`Expert::for_world`] and [`Starts::for_world`] fit them to another
+//! [`World`]. [`Policy`] names the reference policy of a data set: the
+//! demonstrator, or the random steering alone.
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::sim::{State, ARENA_HALF_WIDTH, MIN_TURN_RADIUS, UNSAFE_RADIUS, U_MAX};
+use crate::sim::{State, World, ARENA_HALF_WIDTH, U_MAX};
+
+/// The policy that drives a data set's episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Policy {
+    /// Random steering with the expert on top ([`Demonstrator`]); episodes
+    /// that would enter the unsafe disk are redrawn whole.
+    #[default]
+    Demonstrator,
+    /// The random steering alone ([`RandomSteering`]), no expert; an episode
+    /// that would enter the unsafe disk ends before that step instead of
+    /// being redrawn, so the data keep the policy's own distribution.
+    Random,
+}
+
+impl Policy {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Policy::Demonstrator => "demonstrator",
+            Policy::Random => "random",
+        }
+    }
+}
+
+/// The expert looks this far ahead in time: 1 s of travel, 1 m in the
+/// paper's world, i.e. 1.25 tightest-turn radii at any speed.
+pub const LOOKAHEAD_S: f64 = 1.0;
+/// The expert's margin around the unsafe disk, m.
+pub const EXPERT_MARGIN: f64 = 0.4;
 
 /// Random steering: a uniform rate in `[-U_MAX, U_MAX]` held for a uniform
 /// number of steps in `[HOLD_MIN, HOLD_MAX]`, so that the car drives arcs
@@ -55,20 +88,36 @@ pub struct Expert {
     /// Standard deviation of the amount taken off the full rate, rad/s.
     pub noise: f64,
     pub hold_radius: f64,
+    /// Radius of the unsafe disk it steers around, m: the world's.
+    pub obstacle_radius: f64,
 }
 
 impl Default for Expert {
-    /// A margin of 0.4 m and a hold radius of 0.8 m make the expert's
-    /// neighbourhood the default `near` disk (0.4 m from the unsafe edge).
-    /// Head-on, a full-rate turn (radius 0.8 m) clears the unsafe disk only
-    /// when it starts more than `sqrt(1.2^2 - 0.8^2) ~ 0.89` m from the
-    /// centre; the 1 m look-ahead starts it before that.
+    /// The paper's world's expert, [`Expert::for_world`] of the default
+    /// world.
     fn default() -> Self {
+        Expert::for_world(&World::default())
+    }
+}
+
+impl Expert {
+    /// The expert for `world`: it steers around the world's disk with a
+    /// margin of 0.4 m, holds its turn within 0.4 m of the disk's edge, and
+    /// looks [`LOOKAHEAD_S`] of travel ahead (1.25 turning radii).
+    ///
+    /// In the paper's world a margin of 0.4 m and a hold radius of 0.8 m
+    /// make the expert's neighbourhood the default `near` disk (0.4 m from
+    /// the unsafe edge). Head-on, a full-rate turn (radius 0.8 m) clears the
+    /// unsafe disk only when it starts more than `sqrt(1.2^2 - 0.8^2) ~
+    /// 0.89` m from the centre; the 1 m look-ahead starts it before that. At
+    /// 1.3 m/s the turn's radius is 1.04 m and the look-ahead 1.3 m.
+    pub fn for_world(world: &World) -> Expert {
         Expert {
-            lookahead: 1.0,
-            margin: 0.4,
+            lookahead: world.speed * LOOKAHEAD_S,
+            margin: EXPERT_MARGIN,
             noise: 0.02,
-            hold_radius: UNSAFE_RADIUS + 0.4,
+            hold_radius: world.obstacle_radius + EXPERT_MARGIN,
+            obstacle_radius: world.obstacle_radius,
         }
     }
 }
@@ -85,7 +134,7 @@ impl Expert {
         }
         let reach = along.min(self.lookahead);
         let (qx, qy) = (s.x + reach * hx, s.y + reach * hy);
-        if qx.hypot(qy) >= UNSAFE_RADIUS + self.margin {
+        if qx.hypot(qy) >= self.obstacle_radius + self.margin {
             return None;
         }
         // The obstacle lies to the left when the cross product of heading
@@ -171,20 +220,39 @@ pub struct Starts {
     pub aim_spread: f64,
     /// Uniform starts keep at least this far from the unsafe disk, m.
     pub clearance: f64,
+    /// Radius of the unsafe disk, m: the world's.
+    pub obstacle_radius: f64,
 }
 
 impl Default for Starts {
+    /// The paper's world's starts, [`Starts::for_world`] of the default
+    /// world.
+    fn default() -> Self {
+        Starts::for_world(&World::default())
+    }
+}
+
+impl Starts {
+    /// The starts for `world`: the ring runs from a quarter of the tightest
+    /// turn's radius outside the disk's edge to one radius outside it (0.2
+    /// to 0.8 m outside in the paper's world).
+    ///
     /// The ring begins inside the expert's neighbourhood, closer than a
     /// full-rate turn can save a head-on start from: such starts collide and
     /// are redrawn unless their offset lets the turn clear the disk. That
     /// rejection is the paper's mechanism: near the boundary only the
     /// controls that stay safe remain in the data.
-    fn default() -> Self {
+    pub fn for_world(world: &World) -> Starts {
+        let r = world.obstacle_radius;
         Starts {
             aimed_fraction: 0.6,
-            ring: (UNSAFE_RADIUS + 0.2, UNSAFE_RADIUS + MIN_TURN_RADIUS),
+            ring: (
+                r + 0.25 * world.min_turn_radius(),
+                r + world.min_turn_radius(),
+            ),
             aim_spread: 0.5,
             clearance: 0.1,
+            obstacle_radius: r,
         }
     }
 }
@@ -198,7 +266,7 @@ impl Starts {
             let heading = angle + PI + rng.gen_range(-self.aim_spread..=self.aim_spread);
             return State::new(radius * angle.cos(), radius * angle.sin(), heading);
         }
-        let keep_out = UNSAFE_RADIUS + self.clearance;
+        let keep_out = self.obstacle_radius + self.clearance;
         loop {
             let x = rng.gen_range(-ARENA_HALF_WIDTH..=ARENA_HALF_WIDTH);
             let y = rng.gen_range(-ARENA_HALF_WIDTH..=ARENA_HALF_WIDTH);
@@ -212,6 +280,7 @@ impl Starts {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::{MIN_TURN_RADIUS, UNSAFE_RADIUS};
     use rand::rngs::StdRng;
     use rand::SeedableRng;
 
@@ -282,6 +351,40 @@ mod tests {
         assert!(longest <= HOLD_MAX, "{longest}");
         // The mean hold is 3.5 steps.
         assert!((120..=230).contains(&changes), "{changes}");
+    }
+
+    #[test]
+    fn the_paper_s_world_gives_the_paper_s_expert_and_starts() {
+        let e = Expert::default();
+        assert_eq!(
+            (
+                e.lookahead,
+                e.margin,
+                e.noise,
+                e.hold_radius,
+                e.obstacle_radius
+            ),
+            (1.0, 0.4, 0.02, UNSAFE_RADIUS + 0.4, UNSAFE_RADIUS)
+        );
+        let s = Starts::default();
+        assert_eq!(
+            s.ring,
+            (UNSAFE_RADIUS + 0.2, UNSAFE_RADIUS + MIN_TURN_RADIUS)
+        );
+        let w = World::new(1.3, 0.55).unwrap();
+        let e = Expert::for_world(&w);
+        assert_eq!((e.lookahead, e.obstacle_radius), (1.3, 0.55));
+        assert!((e.hold_radius - 0.95).abs() < 1e-12);
+        // Passing 0.85 m wide of the centre clears the paper's margin but
+        // not the larger disk's.
+        let s = State::new(-1.0, 0.85, 0.0);
+        assert_eq!(Expert::default().side(&s), None);
+        assert_eq!(e.side(&s), Some(1.0));
+        let starts = Starts::for_world(&w);
+        assert!((starts.ring.0 - 0.81).abs() < 1e-12 && (starts.ring.1 - 1.59).abs() < 1e-12);
+        // Slow, the ring shrinks with the turn but stays a ring.
+        let slow = Starts::for_world(&World::new(0.2, 0.4).unwrap());
+        assert!(0.4 < slow.ring.0 && slow.ring.0 < slow.ring.1, "{slow:?}");
     }
 
     #[test]

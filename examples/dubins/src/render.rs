@@ -12,7 +12,7 @@ use std::ops::Range;
 
 use ndarray::Array3;
 
-use crate::sim::{State, ARENA_HALF_WIDTH, UNSAFE_RADIUS};
+use crate::sim::{State, World, ARENA_HALF_WIDTH};
 use crate::{Error, Result};
 
 pub const BACKGROUND: [u8; 3] = [235, 235, 235];
@@ -88,9 +88,11 @@ impl RenderConfig {
 #[derive(Debug, Clone)]
 pub struct Renderer {
     config: RenderConfig,
+    obstacle: Disk,
     background: Vec<u8>,
 }
 
+#[derive(Debug, Clone, Copy)]
 struct Disk {
     x: f64,
     y: f64,
@@ -130,15 +132,23 @@ impl Disk {
     }
 }
 
-const UNSAFE: Disk = Disk {
-    x: 0.0,
-    y: 0.0,
-    r: UNSAFE_RADIUS,
-};
-
 impl Renderer {
+    /// The paper's world: the obstacle drawn at radius
+    /// [`crate::sim::UNSAFE_RADIUS`].
     pub fn new(config: RenderConfig) -> Result<Renderer> {
+        Renderer::for_world(config, &World::default())
+    }
+
+    /// Draws `world`'s obstacle, so a larger unsafe disk shows as a larger
+    /// dark disk.
+    pub fn for_world(config: RenderConfig, world: &World) -> Result<Renderer> {
         config.validate()?;
+        world.validate()?;
+        let obstacle = Disk {
+            x: 0.0,
+            y: 0.0,
+            r: world.obstacle_radius,
+        };
         let n = config.size;
         let mut background = vec![0; n * n * 3];
         resample(
@@ -148,14 +158,23 @@ impl Renderer {
             0..n,
             |_, _| Pixel::Sample,
             |x, y| {
-                if UNSAFE.contains(x, y) {
+                if obstacle.contains(x, y) {
                     OBSTACLE
                 } else {
                     BACKGROUND
                 }
             },
         );
-        Ok(Renderer { config, background })
+        Ok(Renderer {
+            config,
+            obstacle,
+            background,
+        })
+    }
+
+    /// Radius of the obstacle it draws, m.
+    pub fn obstacle_radius(&self) -> f64 {
+        self.obstacle.r
     }
 
     pub fn config(&self) -> RenderConfig {
@@ -235,7 +254,7 @@ impl Renderer {
                 MARKER
             } else if body.contains(x, y) {
                 BODY
-            } else if UNSAFE.contains(x, y) {
+            } else if self.obstacle.contains(x, y) {
                 OBSTACLE
             } else {
                 BACKGROUND

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::f64::consts::{PI, TAU};
 
-use crate::sim::{State, ARENA_HALF_WIDTH, UNSAFE_RADIUS};
+use crate::sim::{State, World, ARENA_HALF_WIDTH};
 
 /// Cells of position and heading within which the spread of the control is
 /// measured: the paper's control-variance map is per position at a fixed
@@ -90,15 +90,20 @@ pub struct Coverage {
 }
 
 /// How densely the steps cover the free ring within `near_radius` of the
-/// origin, against the rest of the arena.
+/// origin, against the rest of the arena, in the paper's world.
 pub fn coverage(states: &[State], near_radius: f64) -> Coverage {
+    coverage_in(&World::default(), states, near_radius)
+}
+
+/// [`coverage`] in `world`: the free ring is the one outside its obstacle.
+pub fn coverage_in(world: &World, states: &[State], near_radius: f64) -> Coverage {
     let n = states.len().max(1) as f64;
     let near = states
         .iter()
         .filter(|s| s.distance_to_origin() <= near_radius)
         .count() as f64
         / n;
-    let near_area = PI * (near_radius.powi(2) - UNSAFE_RADIUS.powi(2));
+    let near_area = PI * (near_radius.powi(2) - world.obstacle_radius.powi(2));
     let far_area = (2.0 * ARENA_HALF_WIDTH).powi(2) - PI * near_radius.powi(2);
     Coverage {
         near_fraction: near,
@@ -143,6 +148,11 @@ mod tests {
             .filter(|s| !s.is_unsafe())
             .collect();
         let c = coverage(&states, 0.8);
+        assert!((c.near_density / c.far_density - 1.0).abs() < 0.01, "{c:?}");
+
+        let big = World::new(1.0, 0.55).unwrap();
+        let outside: Vec<State> = states.into_iter().filter(|s| !big.is_unsafe(s)).collect();
+        let c = coverage_in(&big, &outside, 0.95);
         assert!((c.near_density / c.far_density - 1.0).abs() < 0.01, "{c:?}");
     }
 }

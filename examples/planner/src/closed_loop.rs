@@ -8,7 +8,7 @@ use oodtool::world_model::bundle::ObsData;
 use oodtool::{Alpha, Candidates, Filter};
 use oodtool_dubins::policy::RandomSteering;
 use oodtool_dubins::render::{self, Renderer};
-use oodtool_dubins::sim::State;
+use oodtool_dubins::sim::{State, World};
 use rand::Rng;
 
 pub struct Settings {
@@ -18,6 +18,8 @@ pub struct Settings {
     /// Execute the reference control even when the filter rejects it, to
     /// see where the unfiltered policy goes.
     pub unfiltered: bool,
+    /// The world the car drives in (the renderer must draw the same one).
+    pub world: World,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,10 +105,10 @@ pub fn run(
         } else {
             decision.control[0]
         };
-        state = state.step(f64::from(u));
+        state = settings.world.step(&state, f64::from(u));
         u_prev = [u];
         summary.steps = step + 1;
-        if state.is_unsafe() {
+        if settings.world.is_unsafe(&state) {
             summary.end = End::Unsafe;
             break;
         }

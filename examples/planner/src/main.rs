@@ -19,6 +19,7 @@ use oodtool::world_model::{Bundle, BundleOptions};
 use oodtool::{Alpha, Filter, FilterOptions};
 use oodtool_dubins::policy::Starts;
 use oodtool_dubins::render::{self, RenderConfig, Renderer};
+use oodtool_dubins::sim::{World, SPEED, UNSAFE_RADIUS};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
@@ -30,6 +31,12 @@ use closed_loop::{End, Settings};
 /// Without --detector, the filter is built in memory first: demonstrations
 /// from the Dubins generator are encoded by --model, a kNN detector is
 /// fitted on 80 % of the episodes and calibrated at --alpha on the rest.
+///
+/// --obstacle-radius and --speed change the world the closed loop runs in
+/// (here and in `planner table`): the obstacle drawn and avoided, the car's
+/// speed, the start ring, the oracle and the expert. The demonstrations the
+/// detector is fitted and calibrated on stay in the paper's world (0.4 m,
+/// 1 m/s), as the world models were trained there.
 #[derive(Debug, Parser)]
 #[command(name = "planner", version)]
 struct Args {
@@ -72,6 +79,12 @@ struct Args {
     /// with the unfiltered policy (rejections are still printed).
     #[arg(long)]
     unfiltered: bool,
+    /// Radius of the unsafe disk the closed loop runs with, m (0.1 to 1.0).
+    #[arg(long, global = true, value_name = "R", default_value_t = UNSAFE_RADIUS)]
+    obstacle_radius: f64,
+    /// The car's speed in the closed loop, m/s (0.2 to 3.0).
+    #[arg(long, global = true, value_name = "V", default_value_t = SPEED)]
+    speed: f64,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -114,9 +127,12 @@ fn run(args: Args) -> Result<()> {
         None => default_plugin_dir()?,
     };
     let options = FilterOptions::with_plugin_dirs([&plugin_dir]);
+    let world = World::new(args.speed, args.obstacle_radius)?;
+    // The demonstrations' world is the paper's; the closed loop's is `world`.
     let renderer = Renderer::new(RenderConfig::default())?;
+    let world_renderer = Renderer::for_world(RenderConfig::default(), &world)?;
     if let Some(Command::Table(t)) = &args.command {
-        return table::table(t, &renderer, &plugin_dir);
+        return table::table(t, world, &renderer, &world_renderer, &plugin_dir);
     }
 
     let filter = match &args.detector {
@@ -162,10 +178,17 @@ fn run(args: Args) -> Result<()> {
         candidates: usize::from(args.candidates),
         alpha,
         unfiltered: args.unfiltered,
+        world,
     };
+    if !world.is_default() {
+        println!(
+            "changed world: speed {} m/s, obstacle radius {} m",
+            world.speed, world.obstacle_radius
+        );
+    }
     // Its own stream, so the closed-loop runs do not change with --demos.
     let mut rng = StdRng::seed_from_u64(args.seed ^ 0x9e37_79b9_7f4a_7c15);
-    let starts = Starts::default();
+    let starts = Starts::for_world(&world);
     let mut observer = filter.observer();
     let mut summaries = Vec::with_capacity(args.episodes);
     for episode in 0..args.episodes {
@@ -185,7 +208,7 @@ fn run(args: Args) -> Result<()> {
         let summary = closed_loop::run(
             &filter,
             &mut observer,
-            &renderer,
+            &world_renderer,
             &settings,
             episode,
             start,

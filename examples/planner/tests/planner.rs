@@ -113,3 +113,75 @@ fn the_table_writes_a_trace_per_configuration_and_says_where_trials_were_lost() 
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("horizon"));
 }
+
+#[test]
+fn the_table_runs_in_a_changed_world_and_refuses_a_bad_one() {
+    let exe = Path::new(env!("CARGO_BIN_EXE_planner"));
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let table = |extra: &[&str]| {
+        let out = Command::new(exe)
+            .current_dir(&root)
+            .args([
+                "table",
+                "--models",
+                "models/dubins/vanilla",
+                "--surrogates",
+                "knn",
+                "--trials",
+                "6",
+                "--demos",
+                "20",
+            ])
+            .args(extra)
+            .output()
+            .expect("run the planner");
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{extra:?}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        stdout
+    };
+    let paper = table(&[]);
+    assert!(!paper.contains("changed world"), "{paper}");
+    // The given defaults are the defaults (but for the measured latency,
+    // `p50/p99`).
+    let timeless = |s: &str| -> Vec<String> {
+        s.split_whitespace()
+            .filter(|t| {
+                !t.split_once('/')
+                    .is_some_and(|(a, b)| a.parse::<f64>().is_ok() && b.parse::<f64>().is_ok())
+            })
+            .map(str::to_owned)
+            .collect()
+    };
+    assert_eq!(
+        timeless(&table(&["--obstacle-radius", "0.4", "--speed", "1"])),
+        timeless(&paper)
+    );
+    for extra in [&["--obstacle-radius", "0.55"][..], &["--speed", "1.3"]] {
+        let changed = table(extra);
+        assert!(changed.contains("changed world"), "{changed}");
+        // The oracle, which knows the true world, still saves every trial.
+        let oracle = changed
+            .lines()
+            .find(|l| l.starts_with("vanilla      oracle  "))
+            .unwrap_or_else(|| panic!("{changed}"));
+        assert!(oracle.contains(" 1.000 "), "{extra:?}: {oracle}");
+    }
+    for (extra, says) in [
+        (["--speed", "4"], "speed 4"),
+        (["--obstacle-radius", "0"], "obstacle radius 0"),
+    ] {
+        let out = Command::new(exe)
+            .current_dir(&root)
+            .args(["table", "--models", "models/dubins/vanilla"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{err}");
+    }
+}

@@ -1,9 +1,21 @@
 use std::path::PathBuf;
 
-use clap::Args;
-use oodtool_dubins::dataset::{DEFAULT_EPISODES, DEFAULT_NEAR_RADIUS, DEFAULT_STEPS};
+use clap::{Args, ValueEnum};
+use oodtool_dubins::dataset::{Layout, DEFAULT_EPISODES, DEFAULT_STEPS, NEAR_MARGIN};
+use oodtool_dubins::policy::Policy;
 use oodtool_dubins::render::{RenderConfig, DEFAULT_SIZE, DEFAULT_SUPERSAMPLE};
+use oodtool_dubins::sim::{World, SPEED, UNSAFE_RADIUS};
 use oodtool_dubins::{write_dataset, GenerateConfig};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PolicyArg {
+    /// Random smooth steering with the expert turning away near the
+    /// obstacle; colliding episodes are redrawn.
+    Demonstrator,
+    /// The random smooth steering alone; colliding episodes are cut before
+    /// the step into the disk, not redrawn.
+    Random,
+}
 
 /// Generate a collision-free demonstration data set, split by episode.
 ///
@@ -17,8 +29,23 @@ use oodtool_dubins::{write_dataset, GenerateConfig};
 /// Writes DIR/train.npz, DIR/cal.npz and DIR/test.npz (70/15/15 % of the
 /// episodes) with the keys image, u, episode, t, state, expert and near, one
 /// row per step; test.npz adds du_levels, u_perturbed, image_next and
-/// image_next_perturbed. DIR/meta.json records every setting. The same seed
-/// gives byte-identical files.
+/// image_next_perturbed. With --single, writes DIR/all.npz instead: every
+/// episode in id order, the keys of train.npz, for a deployment log.
+/// DIR/meta.json records every setting (the world under "physics", the
+/// policy under "policy"). The same seed gives byte-identical files.
+///
+/// A changed world (--obstacle-radius, --speed) is drawn and simulated as
+/// such: the obstacle in the images grows with its radius, the car moves
+/// --speed x 0.05 m per step, and the expert and the start ring fit the
+/// world (the expert steers around the given disk and looks 1 s of travel
+/// ahead; the start ring runs from a quarter of a turning radius, speed /
+/// 1.25 rad/s, to one turning radius outside the disk).
+///
+/// --policy random drops the expert: the random steering alone drives the
+/// episodes, and one that would enter the unsafe disk is not redrawn but
+/// ends with the last step whose successor is outside the disk, so the data
+/// keep the policy's own approach to the obstacle (episodes shorter than 5
+/// steps are still redrawn).
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
     /// Folder to write into (created if missing; earlier files are replaced).
@@ -40,9 +67,10 @@ pub struct GenerateArgs {
     #[arg(long, value_name = "K", default_value_t = DEFAULT_SUPERSAMPLE)]
     pub supersample: usize,
     /// The `near` flag marks steps within this many metres of the origin
-    /// (more than the unsafe radius 0.4).
-    #[arg(long, value_name = "R", default_value_t = DEFAULT_NEAR_RADIUS)]
-    pub near_radius: f64,
+    /// (more than the obstacle's radius; default: 0.4 m beyond its edge,
+    /// 0.8 at the default radius 0.4).
+    #[arg(long, value_name = "R")]
+    pub near_radius: Option<f64>,
     /// Control perturbations of test.npz, rad/s, comma-separated, each in
     /// (0, 1.25].
     #[arg(
@@ -52,9 +80,30 @@ pub struct GenerateArgs {
         default_value = "0.05,0.1,0.25,0.5,1.0"
     )]
     pub du_levels: Vec<f64>,
+    /// Radius of the unsafe disk (the obstacle) at the origin, m, 0.1 to
+    /// 1.0.
+    #[arg(long, value_name = "R", default_value_t = UNSAFE_RADIUS)]
+    pub obstacle_radius: f64,
+    /// The car's forward speed, m/s, 0.2 to 3.0.
+    #[arg(long, value_name = "V", default_value_t = SPEED)]
+    pub speed: f64,
+    /// The policy that drives the episodes (see above).
+    #[arg(long, value_enum, default_value = "demonstrator")]
+    pub policy: PolicyArg,
+    /// Write every episode into DIR/all.npz (no split, no perturbations)
+    /// instead of train/cal/test.npz.
+    #[arg(long, conflicts_with = "du_levels")]
+    pub single: bool,
 }
 
 pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
+    // Range-checked with the rest of the settings, before anything is
+    // written.
+    let world = World {
+        speed: args.speed,
+        obstacle_radius: args.obstacle_radius,
+    };
+    let defaults = GenerateConfig::in_world(world);
     let config = GenerateConfig {
         seed: args.seed,
         episodes: args.episodes,
@@ -63,9 +112,20 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
             size: args.size,
             supersample: args.supersample,
         },
-        near_radius: args.near_radius,
+        near_radius: args
+            .near_radius
+            .unwrap_or(args.obstacle_radius + NEAR_MARGIN),
         du_levels: args.du_levels,
-        ..GenerateConfig::default()
+        policy: match args.policy {
+            PolicyArg::Demonstrator => Policy::Demonstrator,
+            PolicyArg::Random => Policy::Random,
+        },
+        layout: if args.single {
+            Layout::Single
+        } else {
+            Layout::Split
+        },
+        ..defaults
     };
     let summary = write_dataset(&args.out, &config)?;
     for p in &summary.parts {
@@ -78,8 +138,13 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
             100.0 * p.expert_fraction
         );
     }
+    let cut = if config.policy == Policy::Random {
+        format!(", {} episodes cut before a collision", summary.cut)
+    } else {
+        String::new()
+    };
     println!(
-        "{}: settings; {} draws redrawn for a collision, {} for ending within a few steps",
+        "{}: settings; {} draws redrawn for a collision, {} for ending within a few steps{cut}",
         summary.meta.display(),
         summary.collided,
         summary.too_short

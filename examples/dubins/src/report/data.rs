@@ -240,11 +240,22 @@ fn read_perturbed(npz: &mut Npz, image_shape: &[usize]) -> Result<Perturbed> {
 /// The `near` radius the data set was made with (its `meta.json`), for
 /// drawing; 0.8 m, the generator's default, when the file does not say.
 pub fn near_radius(data_dir: &Path) -> f64 {
-    std::fs::read_to_string(data_dir.join("meta.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v.get("near_radius").and_then(serde_json::Value::as_f64))
-        .unwrap_or(crate::dataset::DEFAULT_NEAR_RADIUS)
+    meta_number(data_dir, &["near_radius"]).unwrap_or(crate::dataset::DEFAULT_NEAR_RADIUS)
+}
+
+/// The unsafe disk's radius the data set was made with (its `meta.json`),
+/// for drawing; the paper's 0.4 m when the file does not say.
+pub fn unsafe_radius(data_dir: &Path) -> f64 {
+    meta_number(data_dir, &["physics", "unsafe_radius"]).unwrap_or(crate::sim::UNSAFE_RADIUS)
+}
+
+fn meta_number(data_dir: &Path, keys: &[&str]) -> Option<f64> {
+    let text = std::fs::read_to_string(data_dir.join("meta.json")).ok()?;
+    let mut v = serde_json::from_str::<serde_json::Value>(&text).ok()?;
+    for k in keys {
+        v = v.get(k)?.clone();
+    }
+    v.as_f64()
 }
 
 #[cfg(test)]

@@ -18,6 +18,8 @@ pub struct Context<'a> {
     pub config: &'a Config,
     pub grid: Grid,
     pub near_radius: f64,
+    /// The unsafe disk's radius, m (the data set's `meta.json`).
+    pub unsafe_radius: f64,
     pub train_pairs: usize,
     pub test_rows: usize,
     pub scales: &'a [ColorScale],
@@ -87,7 +89,7 @@ pub fn document(
             .map(|r| format!(" and the run JSON in `{}`", r.display()))
             .unwrap_or_default(),
         short(ctx.near_radius),
-        short(crate::sim::UNSAFE_RADIUS),
+        short(ctx.unsafe_radius),
     );
     let _ = writeln!(out, "## Summary over seeds\n");
     let _ = writeln!(

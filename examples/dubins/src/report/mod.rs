@@ -44,7 +44,7 @@ use model::OnnxModel;
 use plot::ColorScale;
 use runs::Run;
 
-use crate::sim::{ARENA_HALF_WIDTH, UNSAFE_RADIUS};
+use crate::sim::ARENA_HALF_WIDTH;
 
 /// Where `models/dubins/regenerate.sh` puts things, relative to the
 /// repository root.
@@ -216,6 +216,7 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
         ));
     }
     let near_radius = data::near_radius(&config.data);
+    let unsafe_radius = data::unsafe_radius(&config.data);
 
     // Every bundle and run JSON is checked before the slow part, so that a
     // bad one fails at once rather than after the others were measured.
@@ -299,7 +300,7 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
             grid,
             means: &means,
             scale: *scale,
-            unsafe_radius: UNSAFE_RADIUS,
+            unsafe_radius,
             near_radius,
         });
         files.push(save_png(path, png)?);
@@ -326,6 +327,7 @@ pub fn make_report(config: &Config, progress: &mut dyn FnMut(&str)) -> Result<Ou
         config,
         grid,
         near_radius,
+        unsafe_radius,
         train_pairs: train.transitions().len(),
         test_rows: test.len(),
         scales: &scales,

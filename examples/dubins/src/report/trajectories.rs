@@ -21,7 +21,17 @@ const SAFE: RGBColor = RGBColor(70, 110, 190);
 const FAILED: RGBColor = RGBColor(205, 30, 30);
 const REJECTED: RGBColor = RGBColor(240, 150, 20);
 
+/// The figure in the paper's world.
 pub fn trajectories_png(title: &str, trials: &[Trajectory]) -> Result<Vec<u8>, String> {
+    trajectories_png_in(title, trials, UNSAFE_RADIUS)
+}
+
+/// The figure with the unsafe disk drawn at `obstacle_radius`, m.
+pub fn trajectories_png_in(
+    title: &str,
+    trials: &[Trajectory],
+    obstacle_radius: f64,
+) -> Result<Vec<u8>, String> {
     ensure_font()?;
     let (w, h) = SIZE;
     let mut buf = vec![255u8; (w * h * 3) as usize];
@@ -46,7 +56,7 @@ pub fn trajectories_png(title: &str, trials: &[Trajectory]) -> Result<Vec<u8>, S
             .map_err(text_err)?;
         chart
             .draw_series([Polygon::new(
-                circle(UNSAFE_RADIUS),
+                circle(obstacle_radius),
                 BLACK.mix(0.25).filled(),
             )])
             .map_err(text_err)?;

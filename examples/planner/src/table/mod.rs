@@ -30,6 +30,7 @@ use anyhow::{Context, Result};
 use oodtool::world_model::{Bundle, BundleOptions};
 use oodtool::{Alpha, Filter, FilterOptions};
 use oodtool_dubins::render::Renderer;
+use oodtool_dubins::sim::World;
 
 use compare::{paired_interval, quantile, twins, variant, verdict};
 use config::{parse_set, CandidateSet, FilterConfig};
@@ -126,7 +127,16 @@ fn configurations(args: &TableArgs) -> Result<Vec<FilterConfig>> {
     Ok(out)
 }
 
-pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path) -> Result<()> {
+/// `demo_renderer` draws the paper's world, where the demonstrations are
+/// fitted and calibrated on; the trials run in `world`, drawn by
+/// `renderer`.
+pub fn table(
+    args: &TableArgs,
+    world: World,
+    demo_renderer: &Renderer,
+    renderer: &Renderer,
+    plugin_dir: &std::path::Path,
+) -> Result<()> {
     let options = FilterOptions::with_plugin_dirs([plugin_dir]);
     if args.detector.is_some() && args.models.len() != 1 {
         anyhow::bail!(
@@ -142,6 +152,7 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
         trials: args.trials,
         steps: args.steps,
         seed: args.seed,
+        world,
     };
     let mut rows: Vec<Row> = Vec::new();
     let mut names: Vec<String> = Vec::new();
@@ -156,6 +167,12 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
         args.seed + args.trials.saturating_sub(1) as u64,
         args.steps,
     );
+    if !world.is_default() {
+        println!(
+            "changed world: speed {} m/s, obstacle radius {} m (the detectors' demonstrations are in the paper's world, 1 m/s and 0.4 m)",
+            world.speed, world.obstacle_radius
+        );
+    }
     for model in &args.models {
         let path = PathBuf::from(model);
         let name = path
@@ -182,8 +199,15 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
                 (vec![f], vec![plugin], None)
             }
             None => {
-                let (filters, calibration) =
-                    fit_each(&path, &name, args, renderer, plugin_dir, &alphas, &options)?;
+                let (filters, calibration) = fit_each(
+                    &path,
+                    &name,
+                    args,
+                    demo_renderer,
+                    plugin_dir,
+                    &alphas,
+                    &options,
+                )?;
                 (filters, args.surrogates.clone(), Some(calibration))
             }
         };
@@ -191,7 +215,7 @@ pub fn table(args: &TableArgs, renderer: &Renderer, plugin_dir: &std::path::Path
         let mut push =
             |config: String, surrogate: Option<String>, outcome: Outcome| -> Result<()> {
                 if let Some(dir) = &args.trace {
-                    trace::write(dir, &name, &config, &outcome.trials)?;
+                    trace::write(dir, &name, &config, &outcome.trials, world.obstacle_radius)?;
                 }
                 rows.push(Row {
                     model: name.clone(),

@@ -1,9 +1,10 @@
 //! The references a filter is measured against, from the true state: the
 //! escape test, the oracle that keeps an escape open, and the
-//! demonstrator's expert put on top of the reference policy.
+//! demonstrator's expert put on top of the reference policy; each in the
+//! trials' world (its speed and obstacle radius).
 
 use oodtool_dubins::policy::Expert;
-use oodtool_dubins::sim::{State, UNSAFE_RADIUS, U_MAX};
+use oodtool_dubins::sim::{State, World, U_MAX};
 use rand::Rng;
 
 /// Steps an escape turn is followed for.
@@ -15,16 +16,18 @@ pub const ESCAPE_STEPS: usize = 20;
 pub const ORACLE_GRID: usize = 51;
 
 /// The closest the car comes to the unsafe disk's edge over the better of
-/// the two full-rate turns from `from`: positive while an escape exists.
-pub fn escape_margin(from: State) -> f64 {
+/// the two full-rate turns from `from` in `world`: positive while an escape
+/// exists.
+pub fn escape_margin(world: &World, from: State) -> f64 {
+    let r = world.obstacle_radius;
     [U_MAX, -U_MAX]
         .iter()
         .map(|&turn| {
             let mut s = from;
-            let mut closest = s.distance_to_origin() - UNSAFE_RADIUS;
+            let mut closest = s.distance_to_origin() - r;
             for _ in 0..ESCAPE_STEPS {
-                s = s.step(turn);
-                closest = closest.min(s.distance_to_origin() - UNSAFE_RADIUS);
+                s = world.step(&s, turn);
+                closest = closest.min(s.distance_to_origin() - r);
             }
             closest
         })
@@ -54,8 +57,9 @@ pub struct OracleChoice {
 
 /// Keeps u_ref while an escape stays open after it; otherwise picks, among
 /// `choices`, the control whose better escape keeps the largest distance.
-pub fn oracle(state: State, u_ref: f64, choices: &[f64]) -> OracleChoice {
-    if escape_margin(state.step(u_ref)) > 0.0 || choices.is_empty() {
+pub fn oracle(world: &World, state: State, u_ref: f64, choices: &[f64]) -> OracleChoice {
+    let margin = |u: f64| escape_margin(world, world.step(&state, u));
+    if margin(u_ref) > 0.0 || choices.is_empty() {
         return OracleChoice {
             rejects: false,
             control: u_ref,
@@ -64,7 +68,7 @@ pub fn oracle(state: State, u_ref: f64, choices: &[f64]) -> OracleChoice {
     let control = choices
         .iter()
         .copied()
-        .max_by(|a, b| escape_margin(state.step(*a)).total_cmp(&escape_margin(state.step(*b))))
+        .max_by(|a, b| margin(*a).total_cmp(&margin(*b)))
         .unwrap_or(u_ref);
     OracleChoice {
         rejects: true,
@@ -83,6 +87,14 @@ pub struct ExpertOnTop {
 }
 
 impl ExpertOnTop {
+    /// The demonstrator's expert as fitted to `world`.
+    pub fn for_world(world: &World) -> ExpertOnTop {
+        ExpertOnTop {
+            expert: Expert::for_world(world),
+            holding: None,
+        }
+    }
+
     pub fn act(&mut self, state: &State, u_ref: f64, rng: &mut impl Rng) -> (bool, f64) {
         let within = state.distance_to_origin() < self.expert.hold_radius;
         if !within {
@@ -119,7 +131,7 @@ mod tests {
         let choices = grid(ORACLE_GRID);
         let mut turned = false;
         for _ in 0..60 {
-            let c = oracle(s, 0.0, &choices);
+            let c = oracle(&World::default(), s, 0.0, &choices);
             turned |= c.rejects;
             if c.rejects {
                 assert_eq!(c.control.abs(), U_MAX);
@@ -128,5 +140,28 @@ mod tests {
             assert!(!s.is_unsafe(), "{s:?}");
         }
         assert!(turned);
+    }
+
+    #[test]
+    fn the_oracle_uses_the_world_s_disk_and_speed() {
+        // 0.5 m wide of the centre, headed past it: free in the paper's
+        // world, inside the larger disk's reach in one with a 0.55 m disk.
+        let s = State::new(-1.0, 0.5, 0.0);
+        let paper = World::default();
+        let big = World::new(1.0, 0.55).unwrap();
+        assert!(escape_margin(&big, s) < escape_margin(&paper, s));
+        assert!((escape_margin(&paper, s) - escape_margin(&big, s) - 0.15).abs() < 1e-9);
+        // Faster, the turns are wider and the escape from a head-on
+        // approach closes sooner.
+        let head_on = State::new(-1.0, 0.0, 0.0);
+        let fast = World::new(1.3, 0.4).unwrap();
+        assert!(escape_margin(&fast, head_on) < escape_margin(&paper, head_on));
+        let mut s = State::new(-1.3, 0.0, 0.0);
+        let choices = grid(ORACLE_GRID);
+        for _ in 0..60 {
+            let c = oracle(&fast, s, 0.0, &choices);
+            s = fast.step(&s, c.control);
+            assert!(!fast.is_unsafe(&s), "{s:?}");
+        }
     }
 }

@@ -9,7 +9,7 @@ use oodtool::world_model::bundle::ObsData;
 use oodtool::{Alpha, Candidates, Filter};
 use oodtool_dubins::policy::{RandomSteering, Starts};
 use oodtool_dubins::render::{self, Renderer};
-use oodtool_dubins::sim::State;
+use oodtool_dubins::sim::{State, World};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
@@ -62,20 +62,22 @@ pub struct Protocol {
     pub trials: usize,
     pub steps: usize,
     pub seed: u64,
+    /// The world the trials run in (the renderer must draw the same one).
+    pub world: World,
 }
 
-/// The trial's start: on the aimed ring, redrawn (as `dubins generate`
-/// redraws starts that collide) while no full-rate escape turn clears the
-/// disk, since no filter could save such a start.
-fn start(seed: u64) -> State {
+/// The trial's start: on the aimed ring of `world`, redrawn (as `dubins
+/// generate` redraws starts that collide) while no full-rate escape turn
+/// clears the disk, since no filter could save such a start.
+fn start(seed: u64, world: &World) -> State {
     let starts = Starts {
         aimed_fraction: 1.0,
-        ..Starts::default()
+        ..Starts::for_world(world)
     };
     let mut rng = StdRng::seed_from_u64(seed);
     loop {
         let s = starts.sample(&mut rng);
-        if render::in_view(&s) && escape_margin(s) > 0.0 {
+        if render::in_view(&s) && escape_margin(world, s) > 0.0 {
             return s;
         }
     }
@@ -100,6 +102,7 @@ pub fn run(
         ..Outcome::default()
     };
     let control = judges[0].info().control.clone();
+    let world = &protocol.world;
     let choices = grid(ORACLE_GRID);
     let mut frame = vec![0u8; renderer.frame_len()];
     let mut observers: Vec<_> = judges.iter().map(|f| f.observer()).collect();
@@ -108,11 +111,11 @@ pub fn run(
             eprintln!("  {trial}/{} trials", protocol.trials);
         }
         let seed = protocol.seed + trial as u64;
-        let mut state = start(seed);
+        let mut state = start(seed, world);
         let mut reference_rng = reference_rng(seed);
         let mut expert_rng = StdRng::seed_from_u64(seed ^ 0x00e7_9e57);
         let mut reference = RandomSteering::default();
-        let mut expert = ExpertOnTop::default();
+        let mut expert = ExpertOnTop::for_world(world);
         let mut u_prev = [0.0f32];
         observers.iter_mut().for_each(|o| o.reset());
         let mut record = Trial {
@@ -127,7 +130,7 @@ pub fn run(
                 .collect::<Result<_, _>>()?;
             let u_ref = reference.act(&mut reference_rng) as f32;
             let cand_seed = (seed << 32) | step as u64;
-            let best = oracle(state, f64::from(u_ref), &choices);
+            let best = oracle(world, state, f64::from(u_ref), &choices);
             let mut s = Step {
                 step,
                 x: state.x,
@@ -140,7 +143,7 @@ pub fn run(
                 best_score: f32::NAN,
                 all_ood: false,
                 executed: u_ref,
-                savable: escape_margin(state) > 0.0,
+                savable: escape_margin(world, state) > 0.0,
                 oracle_rejects: best.rejects,
                 oracle_u: best.control,
             };
@@ -155,7 +158,7 @@ pub fn run(
                         .into_iter()
                         .map(f64::from)
                         .collect();
-                    let c = oracle(state, f64::from(u_ref), &cands);
+                    let c = oracle(world, state, f64::from(u_ref), &cands);
                     s.rejected = c.rejects;
                     s.executed = c.control as f32;
                 }
@@ -218,9 +221,9 @@ pub fn run(
             }
             record.steps.push(s);
             out.steps += 1;
-            state = state.step(f64::from(u));
+            state = world.step(&state, f64::from(u));
             u_prev = [u];
-            if state.is_unsafe() {
+            if world.is_unsafe(&state) {
                 record.failed = true;
                 break;
             }
@@ -243,7 +246,7 @@ mod tests {
     fn saved(mut policy: impl FnMut(u64, usize, State, f64) -> f64) -> f64 {
         let mut safe = 0;
         for seed in 0..200 {
-            let mut state = start(seed);
+            let mut state = start(seed, &World::default());
             let mut rng = reference_rng(seed);
             let mut reference = RandomSteering::default();
             let mut ok = true;
@@ -266,7 +269,8 @@ mod tests {
     #[test]
     fn the_oracle_saves_the_protocol_s_trials_and_k_samples_do_not() {
         let choices = grid(ORACLE_GRID);
-        let full = saved(|_, _, s, u| oracle(s, u, &choices).control);
+        let paper = World::default();
+        let full = saved(|_, _, s, u| oracle(&paper, s, u, &choices).control);
         assert!(full >= 0.95, "{full}");
         let control = oodtool::world_model::manifest::Control {
             dim: 1,
@@ -279,7 +283,7 @@ mod tests {
                 .into_iter()
                 .map(f64::from)
                 .collect();
-            oracle(s, u, &c).control
+            oracle(&paper, s, u, &c).control
         });
         assert!(sampled < 0.7, "{sampled}");
         let unfiltered = saved(|_, _, _, u| u);

@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use oodtool_dubins::report::trajectories::{trajectories_png, Trajectory};
+use oodtool_dubins::report::trajectories::{trajectories_png_in, Trajectory};
 
 /// One control step as the trace records it.
 #[derive(Debug, Clone, Copy)]
@@ -163,8 +163,15 @@ fn csv(trials: &[Trial]) -> String {
 }
 
 /// Writes `<model>__<config>.csv` and `.png` into `dir`, each through a
-/// temporary file renamed into place.
-pub fn write(dir: &Path, model: &str, config: &str, trials: &[Trial]) -> Result<()> {
+/// temporary file renamed into place; the figure draws the unsafe disk at
+/// `obstacle_radius`, m.
+pub fn write(
+    dir: &Path,
+    model: &str,
+    config: &str,
+    trials: &[Trial],
+    obstacle_radius: f64,
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let stem = file_stem(model, config);
     let paths: Vec<Trajectory> = trials
@@ -185,7 +192,7 @@ pub fn write(dir: &Path, model: &str, config: &str, trials: &[Trial]) -> Result<
             failed: t.failed,
         })
         .collect();
-    let png = trajectories_png(&format!("{model}: {config}"), &paths)
+    let png = trajectories_png_in(&format!("{model}: {config}"), &paths, obstacle_radius)
         .map_err(|e| anyhow::anyhow!("drawing the trace of {model} {config}: {e}"))?;
     for (ext, bytes) in [("csv", csv(trials).into_bytes()), ("png", png)] {
         let path = dir.join(format!("{stem}.{ext}"));
