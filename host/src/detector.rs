@@ -226,7 +226,7 @@ impl Meta {
                 meta_path(dir),
                 format!(
                     "the plugin config was changed after calibration (config sha256 {current}, calibrated under {recorded}): \
-                     the calibration scores belong to the old config; run `oodtool calibrate --detector {}` again",
+                     the calibration scores belong to the old config; calibrate {} again",
                     dir.display()
                 ),
             ));
@@ -236,7 +236,7 @@ impl Meta {
 
     /// Refuses the detector for a world model other than the one it was
     /// fitted through; `named` says where the other's hash comes from (a
-    /// bundle folder, `--model`). An unbound detector passes: each caller
+    /// bundle folder, the loader's `model`). An unbound detector passes: each caller
     /// decides what that is worth.
     pub fn check_bundle(&self, dir: &Path, bundle_sha256: &str, named: &str) -> Result<()> {
         match &self.model_sha256 {

@@ -3,10 +3,13 @@
 //! the run goes on.
 //!
 //! Search order (the first plugin of a name wins, later ones are listed as
-//! shadowed): every `--plugin-dir`, then `OODTOOL_PLUGIN_PATH`
-//! (`:`-separated), then the per-user data folder
-//! (`$XDG_DATA_HOME/oodtool/plugins`, usually `~/.local/share/oodtool/plugins`),
-//! then the folder that holds the running executable.
+//! shadowed): every folder of [`DiscoveryOptions::plugin_dirs`] (the CLI's
+//! `--plugin-dir`), then `OODTOOL_PLUGIN_PATH` (`:`-separated), then the
+//! per-user data folder (`$XDG_DATA_HOME/oodtool/plugins`, usually
+//! `~/.local/share/oodtool/plugins`), then the folder that holds the running
+//! executable. How a filter chooses between this order and folders of its
+//! own ([`crate::filter::PluginSearch`]), in every binding, is the one rule
+//! documented in `host/EMBEDDING.md` ("Finding plugins").
 
 use std::collections::HashMap;
 use std::fs;
@@ -26,27 +29,21 @@ pub struct DiscoveryOptions {
     pub env_path: Option<String>,
     pub skip_user_dir: bool,
     pub skip_exe_dir: bool,
-    /// Load plugins even when they or their folder are world-writable.
+    /// Load plugins even when they or their folder are world-writable. For
+    /// a filter, [`crate::filter::FilterOptions::allow_world_writable`]
+    /// decides instead: this field of a [`crate::filter::PluginSearch`]'s
+    /// options is not read.
     pub allow_world_writable: bool,
 }
 
+/// Where in the search order a folder came from (the CLI labels them).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Origin {
+    /// One of [`DiscoveryOptions::plugin_dirs`].
     PluginDir,
     EnvPath,
     UserDir,
     ExeDir,
-}
-
-impl Origin {
-    pub fn label(self) -> &'static str {
-        match self {
-            Origin::PluginDir => "--plugin-dir",
-            Origin::EnvPath => PLUGIN_PATH_ENV,
-            Origin::UserDir => "user data folder",
-            Origin::ExeDir => "beside the executable",
-        }
-    }
 }
 
 #[derive(Debug, Clone)]
@@ -223,7 +220,7 @@ impl Registry {
         hint.push_str(&rejected.concat());
         if BUILTIN_SURROGATES.contains(&name) {
             hint.push_str(&format!(
-                "\n  `{name}` is a built-in surrogate: build it (cargo build -p oodtool-{name}) or point --plugin-dir at the folder holding it"
+                "\n  `{name}` is a built-in surrogate: build it (cargo build -p oodtool-{name}) or add the folder holding it to the plugin search (`plugin_dirs`)"
             ));
         }
         hint.push_str(&format!(

@@ -39,7 +39,7 @@ pub enum Error {
     Internal(String),
 
     /// A filter was asked for an alpha its detector was not calibrated at.
-    #[error("alpha {alpha} is not calibrated: this detector is calibrated at {}; run `oodtool calibrate` with --alpha {alpha} to add it", list(calibrated))]
+    #[error("alpha {alpha} is not calibrated: this detector is calibrated at {}; calibrate it at alpha {alpha} to add it", list(calibrated))]
     AlphaNotCalibrated { alpha: f64, calibrated: Vec<f64> },
 
     /// ONNX Runtime is missing, of the wrong version, or failed to start.

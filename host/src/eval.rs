@@ -83,7 +83,7 @@ pub fn evaluate(
             let Some(labels) = set.label.clone() else {
                 return Err(Error::input(
                     path,
-                    "missing key `label` (0 in-distribution, 1 OOD); or pass --id and --ood",
+                    "missing key `label` (0 in-distribution, 1 OOD); or give the in-distribution and OOD transitions as two files",
                 ));
             };
             if let Some(bad) = labels.iter().find(|&&l| l != 0 && l != 1) {
@@ -114,7 +114,7 @@ pub fn evaluate(
     let thresholds = match alpha {
         Some(a) => match det.threshold(Some(a))? {
             Some(t) => vec![t],
-            None => return Err(Error::Usage("--alpha needs a calibrated detector".into())),
+            None => return Err(Error::Usage("`alpha` needs a calibrated detector".into())),
         },
         None => det.meta.thresholds()?,
     };

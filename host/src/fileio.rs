@@ -156,7 +156,7 @@ impl StagedDir {
         if let Ok(mut entries) = fs::read_dir(target) {
             if entries.next().is_some() && !force {
                 return Err(Error::Usage(format!(
-                    "{} exists and is not empty; pass --force to replace it",
+                    "{} exists and is not empty; set `force` to replace it",
                     target.display()
                 )));
             }

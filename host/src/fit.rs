@@ -30,10 +30,10 @@ pub struct FitRequest {
 pub fn parse_config_pair(pair: &str) -> Result<(String, serde_json::Value)> {
     let (key, value) = pair
         .split_once('=')
-        .ok_or_else(|| Error::Usage(format!("--config `{pair}`: expected key=value")))?;
+        .ok_or_else(|| Error::Usage(format!("config pair `{pair}`: expected key=value")))?;
     let key = key.trim();
     if key.is_empty() {
-        return Err(Error::Usage(format!("--config `{pair}`: empty key")));
+        return Err(Error::Usage(format!("config pair `{pair}`: empty key")));
     }
     let value =
         serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.to_owned()));
@@ -182,10 +182,10 @@ fn check_sampled(set: &crate::TransitionSet) -> Result<()> {
         return Err(Error::input(
             &set.path,
             format!(
-                "the rows are {draws} sampled successors of each transition (key `sample`, from `encode --samples`): \
+                "the rows are {draws} sampled successors of each transition (key `sample`, drawn by the encoder): \
                  draws of one transition are correlated, so their scores are not exchangeable with test transitions and \
-                 the false-rejection bound would not hold; calibrate on encoded means (`oodtool encode` without --samples) \
-                 or on one draw per transition, or pass --allow-sampled-rows to accept that risk"
+                 the false-rejection bound would not hold; calibrate on encoded means (encoded without sampling) \
+                 or on one draw per transition, or set `allow_sampled_rows` to accept that risk"
             ),
         ));
     }
@@ -193,11 +193,12 @@ fn check_sampled(set: &crate::TransitionSet) -> Result<()> {
 }
 
 /// The threshold at an alpha whose rank k exceeds the n calibration
-/// scores is +inf: that detector rejects nothing there.
-pub fn infinite_threshold_error(t: &Threshold, flag: &str) -> Error {
+/// scores is +inf: that detector rejects nothing there. `option` names the
+/// setting that accepts it (a field name; the CLI prints it as its flag).
+pub fn infinite_threshold_error(t: &Threshold, option: &str) -> Error {
     Error::Usage(format!(
         "at alpha {} the threshold is +inf: rank k = {} exceeds the n = {} calibration scores, so nothing would ever be rejected; \
-         calibrate on at least {} transitions, or pass {flag} to accept a detector that cannot reject at this alpha",
+         calibrate on at least {} transitions, or pass {option} to accept a detector that cannot reject at this alpha",
         t.alpha,
         t.k,
         t.n,
@@ -220,7 +221,9 @@ pub fn calibrate(
     report: &dyn Report,
 ) -> Result<Calibrated> {
     if alphas.is_empty() {
-        return Err(Error::Usage("give at least one --alpha".into()));
+        return Err(Error::Usage(
+            "`alphas` is empty: give at least one alpha".into(),
+        ));
     }
     let mut det = Detector::open(dir, registry)?;
     loader.check_detector(&det.meta, dir)?;
@@ -232,7 +235,7 @@ pub fn calibrate(
         return Err(Error::input(
             data,
             "this is the training file the detector was fitted on (same sha256): its scores are biased low \
-             and the threshold would reject more than alpha; calibrate on a disjoint split (`oodtool split --by episode`)",
+             and the threshold would reject more than alpha; calibrate on a disjoint split (split by episode)",
         ));
     }
     let set = loader.load(data, report)?;
@@ -266,7 +269,7 @@ pub fn calibrate(
         .iter()
         .find(|t| t.is_infinite() && !options.allow_infinite_threshold)
     {
-        return Err(infinite_threshold_error(t, "--allow-infinite-threshold"));
+        return Err(infinite_threshold_error(t, "`allow_infinite_threshold`"));
     }
     let replaced = det.meta.calibration.is_some();
     det.meta.calibration = Some(CalibrationRecord::new(

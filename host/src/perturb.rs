@@ -146,7 +146,7 @@ pub fn evaluate_perturbations(
     }
     if sizes.is_empty() || sizes.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
         return Err(Error::Usage(format!(
-            "--du takes positive perturbation sizes, got {sizes:?}"
+            "`sizes` must be positive perturbation sizes, got {sizes:?}"
         )));
     }
     if bundle.manifest.control.discrete.is_some() {

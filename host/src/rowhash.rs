@@ -76,7 +76,7 @@ pub fn shared_error(path: Option<&Path>, shared: &[usize], n: usize) -> Error {
     let problem = format!(
         "{} of {n} calibration transitions are also training transitions (identical z, u and z_pred; the first is row {}): \
          a calibration point that is also a reference point scores low, so the threshold comes out biased low and rejects more than alpha; \
-         calibrate on episodes held out of training (`oodtool split --by episode`)",
+         calibrate on episodes held out of training (split by episode)",
         shared.len(),
         shared[0]
     );

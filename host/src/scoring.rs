@@ -176,12 +176,12 @@ pub fn score_file(
     if let Some(t) = threshold.filter(|t| t.is_infinite() && !allow_infinite_threshold) {
         return Err(crate::fit::infinite_threshold_error(
             &t,
-            "--allow-infinite-threshold",
+            "`allow_infinite_threshold`",
         ));
     }
     if alpha.is_some() && threshold.is_none() {
         return Err(crate::Error::Usage(format!(
-            "--alpha needs a calibrated detector; run `oodtool calibrate --detector {}` first",
+            "`alpha` needs a calibrated detector; calibrate {} first",
             dir.display()
         )));
     }

@@ -61,7 +61,7 @@ impl Loader {
     /// Refuses to use a detector fitted through another world model.
     pub fn check_detector(&self, meta: &Meta, dir: &Path) -> Result<()> {
         match self.model_sha256() {
-            Some(given) => meta.check_bundle(dir, given, "--model"),
+            Some(given) => meta.check_bundle(dir, given, "`model`"),
             None => Ok(()),
         }
     }

@@ -51,18 +51,18 @@ fn episode_counts(total: usize, fractions: &[f64]) -> Vec<usize> {
 pub fn check_fractions(fractions: &[f64]) -> Result<()> {
     if fractions.len() < 2 {
         return Err(Error::Usage(
-            "--fractions needs at least two parts, e.g. 0.7,0.15,0.15".into(),
+            "`fractions` needs at least two parts, e.g. 0.7,0.15,0.15".into(),
         ));
     }
     if fractions.iter().any(|f| !(*f > 0.0 && *f < 1.0)) {
         return Err(Error::Usage(format!(
-            "--fractions must each lie in (0, 1): {fractions:?}"
+            "`fractions` must each lie in (0, 1): {fractions:?}"
         )));
     }
     let sum: f64 = fractions.iter().sum();
     if (sum - 1.0).abs() > 1e-6 {
         return Err(Error::Usage(format!(
-            "--fractions must add up to 1, they add up to {sum}"
+            "`fractions` must add up to 1, they add up to {sum}"
         )));
     }
     Ok(())

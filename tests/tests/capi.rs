@@ -243,3 +243,40 @@ fn hostile_inputs_through_the_c_api_get_a_status_and_a_message_never_an_abort() 
         "{out}"
     );
 }
+
+#[test]
+fn two_threads_erring_differently_on_one_filter_each_read_their_own_last_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = dir.path().join("prefix");
+    install(&prefix);
+    let mut flags = pkg_config(&prefix);
+    flags.push("-pthread".into());
+    let exe = dir.path().join("last_error");
+    compile(
+        "cc",
+        "-std=c11",
+        "tests/c/last_error.c",
+        &exe,
+        &flags,
+        &prefix,
+    );
+    let o = Command::new(&exe)
+        .arg(model_fixture("mlp"))
+        .arg(detector())
+        .arg(profile_dir())
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "exit {:?}\n{out}{}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(out.contains("last error is per thread"), "{out}");
+    assert!(
+        out.contains("ok the wrong-z thread reads its own message every round")
+            && out.contains("ok the uncalibrated thread reads its own message every round"),
+        "{out}"
+    );
+}

@@ -5,11 +5,12 @@
  * Thread safety: one OodFilter may be shared by any number of threads; its
  * calls are serialized inside (ONNX Runtime sessions and the surrogate are
  * behind locks), so share one filter per process, not one per thread.
- * ood_filter_last_error returns the handle's most recent failure from
- * whichever thread made it; with several threads on one handle, act on the
- * status codes. An OodObserver carries one episode's encoder state: use it
- * from one thread at a time. Free every handle with its *_free function,
- * observers before their filter.
+ * ood_last_error returns the calling thread's own last failure message,
+ * whatever the handle; ood_filter_last_error returns the handle's most
+ * recent failure from whichever thread made it, so with several threads on
+ * one handle read ood_last_error. An OodObserver carries one episode's
+ * encoder state: use it from one thread at a time. Free every handle with
+ * its *_free function, observers before their filter.
  */
 
 #ifndef OODTOOL_H
@@ -58,20 +59,27 @@ typedef enum OodDtype {
 } OodDtype;
 
 // A bundle, a detector and its calibration, bound together
-// (`oodtool::filter::Filter`). Shareable across threads.
+// (`oodtool::filter::Filter`). Shareable across threads; a failure's
+// message is kept both per handle (`ood_filter_last_error`) and per
+// thread (`ood_last_error`).
 typedef struct OodFilter OodFilter;
 
 // One episode's encoder state over a shared filter. One thread at a time.
+// A failure's message is kept on the observer (`ood_observer_last_error`)
+// and as the thread's last error (`ood_last_error`).
 typedef struct OodObserver OodObserver;
 
 // How `ood_filter_open` finds plugins and ONNX Runtime, and the risks it
-// accepts. Start from `ood_open_options_default()`.
+// accepts. Start from `ood_open_options_default()`. These are the Rust
+// library's `FilterOptions`, field for field.
 typedef struct OodOpenOptions {
   // Folders to load plugins from, `n_plugin_dirs` of them; only these
   // are searched. With none: the plugins installed beside the library
   // (`<libdir>/oodtool/plugins`, as `make install-capi` lays them out),
   // then `OODTOOL_PLUGIN_PATH`, the per-user data folder, the
-  // executable's folder.
+  // executable's folder. (The one plugin-search rule of every binding:
+  // `host/EMBEDDING.md`, "Finding plugins".) World-writable plugins are
+  // always refused here.
   const char *const *plugin_dirs;
   size_t n_plugin_dirs;
   // The libonnxruntime to load, or NULL for the search order
@@ -159,6 +167,28 @@ const char *ood_version(void);
 // status" for a number that is none).
 const char *ood_status_name(int32_t status);
 
+// The enumerator's name of a status code, a static string
+// ("OOD_STATUS_USAGE" for 2), made from the enum itself so that it matches
+// this header; "unknown status" for a number that is none. The argument
+// is an `int32_t`, as in `ood_status_name`, so that any number is safe to
+// pass.
+const char *ood_status_symbol(int32_t status);
+
+// Copies the calling thread's last failure message into `buf` (`len`
+// bytes, truncated, NUL-terminated; NULL or 0 to only ask its length) and
+// returns the message's full length in bytes ("" and 0 before any
+// failure). Every call that fails sets it, on the thread that made the
+// call, whatever the handle (`ood_filter_open` included, and a NULL
+// handle); a call that succeeds leaves it. Unlike the per-handle
+// `ood_filter_last_error`, which shows the handle's latest failure from
+// any thread, this is the message of this thread's own call, as faiss's
+// `faiss_get_last_error`: read it on the thread that got the status.
+//
+// # Safety
+//
+// `buf` is NULL or points to `len` writable bytes.
+size_t ood_last_error(char *buf, size_t len);
+
 // The defaults: the plugin search order, ONNX Runtime from its search
 // order, one thread each, no risks accepted.
 struct OodOpenOptions ood_open_options_default(void);
@@ -166,8 +196,15 @@ struct OodOpenOptions ood_open_options_default(void);
 // Opens the bundle folder and the calibrated detector folder, checks that
 // they belong together, and warms up. On success `*out` holds a handle to
 // free with `ood_filter_free`; on failure the message goes to `error`
-// (`error_len` bytes, truncated, NUL-terminated; NULL to skip). `options`
-// may be NULL for the defaults.
+// (`error_len` bytes, truncated, NUL-terminated; NULL to skip) and to the
+// thread's `ood_last_error`. `options` may be NULL for the defaults.
+//
+// # Safety
+//
+// `bundle_dir` and `detector_dir` are NULL or NUL-terminated strings;
+// `options` is NULL or points to an `OodOpenOptions` whose pointers keep
+// its fields' promises; `out` is NULL or points to a writable
+// `OodFilter *`; `error` is NULL or points to `error_len` writable bytes.
 enum OodStatus ood_filter_open(const char *bundle_dir,
                                const char *detector_dir,
                                const struct OodOpenOptions *options,
@@ -176,36 +213,83 @@ enum OodStatus ood_filter_open(const char *bundle_dir,
                                size_t error_len);
 
 // Frees a filter handle (NULL is ignored). Free its observers first.
+//
+// # Safety
+//
+// `filter` is NULL or a handle from `ood_filter_open` not yet freed, and
+// no other thread uses it during or after this call.
 void ood_filter_free(struct OodFilter *filter);
 
 // Copies the handle's last failure message into `buf` (`len` bytes,
-// truncated, NUL-terminated); returns the message's full length.
+// truncated, NUL-terminated); returns the message's full length. The
+// message is the handle's latest failure from whichever thread made it:
+// with a handle shared by several threads it can be another thread's. To
+// read the message of this thread's own failed call, use
+// `ood_last_error`.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `buf` is NULL
+// or points to `len` writable bytes.
 size_t ood_filter_last_error(const struct OodFilter *filter, char *buf, size_t len);
 
 // Whether the filter's plugin instance has panicked: from then on every
 // transition scores +inf (OOD), and the filter must be freed and opened
 // again. The first panic's message goes to `buf` (`len` bytes; NULL to
 // skip).
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `buf` is NULL
+// or points to `len` writable bytes.
 bool ood_filter_plugin_panicked(const struct OodFilter *filter, char *buf, size_t len);
 
 // The latent and control dimensions.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `dz` and `du`
+// are NULL or point to writable `size_t`s.
 enum OodStatus ood_filter_dims(const struct OodFilter *filter, size_t *dz, size_t *du);
 
 // The calibrated alphas, in calibration order: `*n` is set to their count,
 // and up to `cap` are written to `out`.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `out` is NULL
+// or points to `cap` writable doubles; `n` is NULL or points to a writable
+// `size_t`.
 enum OodStatus ood_filter_alphas(const struct OodFilter *filter,
                                  double *out,
                                  size_t cap,
                                  size_t *n);
 
 // The threshold tau at a calibrated alpha.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `tau` is NULL
+// or points to a writable float.
 enum OodStatus ood_filter_threshold(const struct OodFilter *filter, double alpha_level, float *tau);
 
 // The conformal p-value (1 + #{calibration scores >= s}) / (n + 1) of a
 // score; 0 for NaN.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `p_value` is
+// NULL or points to a writable double.
 enum OodStatus ood_filter_p_value(const struct OodFilter *filter, float score, double *p_value);
 
 // How many candidates `candidates` gives (for sizing the buffers).
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`;
+// `candidates_spec` is NULL or a valid `OodCandidates` (its `controls`
+// holding `n_controls * control_dim` floats); `k` is NULL or points to a
+// writable `size_t`.
 enum OodStatus ood_filter_candidate_count(const struct OodFilter *filter,
                                           const struct OodCandidates *candidates_spec,
                                           size_t *k);
@@ -214,6 +298,14 @@ enum OodStatus ood_filter_candidate_count(const struct OodFilter *filter,
 // `cap` scores (+inf where unscorable), p-values and OOD flags (0/1) at
 // `alpha`; `p_values`, `ood` and `controls_out` (cap * Du, the candidates
 // themselves) may be NULL. `*n` is set to the number of candidates.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+// or holds `z_len` floats; `candidates_spec` is NULL or a valid
+// `OodCandidates`; each output is NULL or writable for `cap` values
+// (`controls_out` for `cap * Du` floats); `n` is NULL or points to a
+// writable `size_t`.
 enum OodStatus ood_score_controls(const struct OodFilter *filter,
                                   const float *z,
                                   size_t z_len,
@@ -231,6 +323,14 @@ enum OodStatus ood_score_controls(const struct OodFilter *filter,
 // candidate. The control to execute goes to `control_out` (Du values);
 // the candidates' scores to `candidate_scores` (up to `scores_cap`; may be
 // NULL).
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+// or holds `z_len` floats and `u_ref` `u_len`; `candidates_spec` is NULL
+// or a valid `OodCandidates`; `decision` is NULL or points to a writable
+// `OodDecision`; `control_out` is NULL or writable for `control_len`
+// floats and `candidate_scores` for `scores_cap`.
 enum OodStatus ood_filter(const struct OodFilter *filter,
                           const float *z,
                           size_t z_len,
@@ -248,6 +348,14 @@ enum OodStatus ood_filter(const struct OodFilter *filter,
 // [n_states, Du]; `decisions` gets n_states entries and `controls_out`
 // [n_states, Du] the controls to execute. With uniform candidates, state
 // i draws from (seed, i).
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+// or holds `n_states * Dz` floats and `u_ref` `n_states * Du`;
+// `candidates_spec` is NULL or a valid `OodCandidates`; `decisions` is
+// NULL or writable for `n_states` `OodDecision`s and `controls_out` for
+// `n_states * Du` floats.
 enum OodStatus ood_filter_batch(const struct OodFilter *filter,
                                 const float *z,
                                 const float *u_ref,
@@ -259,6 +367,13 @@ enum OodStatus ood_filter_batch(const struct OodFilter *filter,
 
 // Whether `z` lies in the avoid set at `alpha`: every candidate's score is
 // above tau. The lowest-scoring candidate and its score come with it.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+// or holds `z_len` floats; `candidates_spec` is NULL or a valid
+// `OodCandidates`; `in_avoid_set`, `best_candidate` and `best_score` are
+// NULL or writable.
 enum OodStatus ood_in_avoid_set(const struct OodFilter *filter,
                                 const float *z,
                                 size_t z_len,
@@ -270,18 +385,41 @@ enum OodStatus ood_in_avoid_set(const struct OodFilter *filter,
 
 // A new observer on `filter`, at the start of an episode. Free it with
 // `ood_observer_free` before the filter.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `out` is NULL
+// or points to a writable `OodObserver *`.
 enum OodStatus ood_observer_new(const struct OodFilter *filter, struct OodObserver **out);
 
 // Frees an observer (NULL is ignored).
+//
+// # Safety
+//
+// `observer` is NULL or a handle from `ood_observer_new` not yet freed,
+// and no other thread uses it during or after this call.
 void ood_observer_free(struct OodObserver *observer);
 
 // Starts a new episode.
+//
+// # Safety
+//
+// `observer` is NULL or a live handle from `ood_observer_new` that no
+// other thread uses during the call.
 enum OodStatus ood_observer_reset(struct OodObserver *observer);
 
 // Encodes one step: `n_observations` arrays in manifest order, and
 // `u_prev` (`u_len` = Du), the control applied at the previous step
 // (ignored at an episode's first step and by Markov encoders). The latent
 // goes to `z_out` (`z_len` >= Dz).
+//
+// # Safety
+//
+// `observer` is NULL or a live handle from `ood_observer_new` that no
+// other thread uses during the call; `observations` is NULL or holds
+// `n_observations` `OodObservation`s, each with `ndim` sizes at `shape`
+// and `len` elements of its `dtype` at `data`; `u_prev` is NULL or holds
+// `u_len` floats; `z_out` is NULL or writable for `z_len` floats.
 enum OodStatus ood_observer_observe(struct OodObserver *observer,
                                     const struct OodObservation *observations,
                                     size_t n_observations,
@@ -292,6 +430,13 @@ enum OodStatus ood_observer_observe(struct OodObserver *observer,
 
 // Copies the observer's last failure message into `buf` (`len` bytes,
 // truncated, NUL-terminated); returns the message's full length.
+// (`ood_last_error` gives the calling thread's, whatever the handle.)
+//
+// # Safety
+//
+// `observer` is NULL or a live handle from `ood_observer_new` that no
+// other thread changes during the call; `buf` is NULL or points to `len`
+// writable bytes.
 size_t ood_observer_last_error(const struct OodObserver *observer, char *buf, size_t len);
 
 #ifdef __cplusplus

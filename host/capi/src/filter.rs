@@ -8,10 +8,14 @@ use oodtool::filter::{
 };
 use oodtool::Alpha;
 
-use crate::{copy_out, guard, path, put, slice, write_message, Fail, OodStatus, Outcome};
+use crate::{
+    copy_out, fail_unguarded, guard, path, put, slice, write_message, Fail, OodStatus, Outcome,
+};
 
 /// A bundle, a detector and its calibration, bound together
-/// (`oodtool::filter::Filter`). Shareable across threads.
+/// (`oodtool::filter::Filter`). Shareable across threads; a failure's
+/// message is kept both per handle (`ood_filter_last_error`) and per
+/// thread (`ood_last_error`).
 pub struct OodFilter {
     pub(crate) filter: Arc<Filter>,
     last_error: Mutex<String>,
@@ -24,14 +28,17 @@ impl OodFilter {
 }
 
 /// How `ood_filter_open` finds plugins and ONNX Runtime, and the risks it
-/// accepts. Start from `ood_open_options_default()`.
+/// accepts. Start from `ood_open_options_default()`. These are the Rust
+/// library's `FilterOptions`, field for field.
 #[repr(C)]
 pub struct OodOpenOptions {
     /// Folders to load plugins from, `n_plugin_dirs` of them; only these
     /// are searched. With none: the plugins installed beside the library
     /// (`<libdir>/oodtool/plugins`, as `make install-capi` lays them out),
     /// then `OODTOOL_PLUGIN_PATH`, the per-user data folder, the
-    /// executable's folder.
+    /// executable's folder. (The one plugin-search rule of every binding:
+    /// `host/EMBEDDING.md`, "Finding plugins".) World-writable plugins are
+    /// always refused here.
     pub plugin_dirs: *const *const c_char,
     pub n_plugin_dirs: usize,
     /// The libonnxruntime to load, or NULL for the search order
@@ -73,30 +80,41 @@ pub extern "C" fn ood_open_options_default() -> OodOpenOptions {
     }
 }
 
+/// The Rust options `o` stands for (and the ONNX Runtime it names, chosen
+/// for the process).
+///
+/// # Safety
+///
+/// `o.plugin_dirs` is NULL or points to `o.n_plugin_dirs` pointers, each
+/// NULL or a NUL-terminated string; `o.onnxruntime_path` is NULL or a
+/// NUL-terminated string.
 unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
-    // SAFETY: the caller promises `n_plugin_dirs` strings.
+    // SAFETY: the caller promises `n_plugin_dirs` pointers at `plugin_dirs`.
     let dirs = unsafe { slice(o.plugin_dirs, o.n_plugin_dirs, "plugin_dirs")? };
     let dirs = dirs
         .iter()
+        // SAFETY: the caller promises each is NULL or a NUL-terminated string.
         .map(|&d| unsafe { path(d, "plugin_dirs[i]") })
         .collect::<Result<Vec<_>, _>>()?;
-    let mut options = FilterOptions::with_plugin_dirs(dirs.clone());
-    if dirs.is_empty() {
+    let plugins = if dirs.is_empty() {
         // The installed plugins first, then the documented search order.
-        options.plugins = PluginSearch::SearchOrder(oodtool::DiscoveryOptions {
-            plugin_dirs: crate::installed::plugin_dir().into_iter().collect(),
-            ..Default::default()
-        });
-    }
-    options.threads = Threads {
-        onnx: o.onnx_threads,
-        surrogate: o.surrogate_threads,
+        PluginSearch::search_order_after(crate::installed::plugin_dir())
+    } else {
+        PluginSearch::Dirs(dirs)
     };
-    options.allow_unbound_detector = o.allow_unbound_detector;
-    options.allow_infinite_threshold = o.allow_infinite_threshold;
-    if o.score_out_of_bounds {
-        options.out_of_bounds = OutOfBounds::Score;
-    }
+    let options = FilterOptions::default()
+        .plugins(plugins)
+        .threads(Threads {
+            onnx: o.onnx_threads,
+            surrogate: o.surrogate_threads,
+        })
+        .allow_unbound_detector(o.allow_unbound_detector)
+        .allow_infinite_threshold(o.allow_infinite_threshold)
+        .out_of_bounds(if o.score_out_of_bounds {
+            OutOfBounds::Score
+        } else {
+            OutOfBounds::Reject
+        });
     let installed = || {
         std::env::var_os(oodtool_onnx::runtime::ORT_ENV)
             .filter(|v| !v.is_empty())
@@ -107,6 +125,7 @@ unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
     let chosen = if o.onnxruntime_path.is_null() {
         installed()
     } else {
+        // SAFETY: the caller promises a NUL-terminated string.
         Some(unsafe { path(o.onnxruntime_path, "onnxruntime_path")? })
     };
     if let Some(lib) = chosen {
@@ -119,8 +138,15 @@ unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
 /// Opens the bundle folder and the calibrated detector folder, checks that
 /// they belong together, and warms up. On success `*out` holds a handle to
 /// free with `ood_filter_free`; on failure the message goes to `error`
-/// (`error_len` bytes, truncated, NUL-terminated; NULL to skip). `options`
-/// may be NULL for the defaults.
+/// (`error_len` bytes, truncated, NUL-terminated; NULL to skip) and to the
+/// thread's `ood_last_error`. `options` may be NULL for the defaults.
+///
+/// # Safety
+///
+/// `bundle_dir` and `detector_dir` are NULL or NUL-terminated strings;
+/// `options` is NULL or points to an `OodOpenOptions` whose pointers keep
+/// its fields' promises; `out` is NULL or points to a writable
+/// `OodFilter *`; `error` is NULL or points to `error_len` writable bytes.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_open(
     bundle_dir: *const c_char,
@@ -131,48 +157,71 @@ pub unsafe extern "C" fn ood_filter_open(
     error_len: usize,
 ) -> OodStatus {
     let record = |m: &str| {
+        // SAFETY: the caller promises `error_len` writable bytes at a
+        // non-NULL `error`.
         unsafe { write_message(m, error, error_len) };
     };
-    guard(record, || unsafe {
-        let bundle = path(bundle_dir, "bundle_dir")?;
-        let detector = path(detector_dir, "detector_dir")?;
+    guard(record, || {
+        // SAFETY: the caller promises NULL or a NUL-terminated string.
+        let bundle = unsafe { path(bundle_dir, "bundle_dir")? };
+        // SAFETY: as for `bundle_dir`.
+        let detector = unsafe { path(detector_dir, "detector_dir")? };
         if out.is_null() {
             return Err(Fail::null("out"));
         }
         let defaults = ood_open_options_default();
-        let o = if options.is_null() {
-            &defaults
-        } else {
-            &*options
-        };
-        let filter = Filter::open(&bundle, &detector, &filter_options(o)?)?;
+        // SAFETY: the caller promises NULL or a valid `OodOpenOptions`.
+        let o = unsafe { options.as_ref() }.unwrap_or(&defaults);
+        // SAFETY: the caller promises that the options' pointers keep the
+        // promises their fields document.
+        let options = unsafe { filter_options(o)? };
+        let filter = Filter::open(&bundle, &detector, &options)?;
         let handle = Box::new(OodFilter {
             filter: Arc::new(filter),
             last_error: Mutex::new(String::new()),
         });
-        out.write(Box::into_raw(handle));
+        // SAFETY: `out` is non-NULL (checked above) and the caller promises
+        // it writable.
+        unsafe { out.write(Box::into_raw(handle)) };
         Ok(())
     })
 }
 
 /// Frees a filter handle (NULL is ignored). Free its observers first.
+///
+/// # Safety
+///
+/// `filter` is NULL or a handle from `ood_filter_open` not yet freed, and
+/// no other thread uses it during or after this call.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_free(filter: *mut OodFilter) {
     if !filter.is_null() {
-        // SAFETY: the pointer came from ood_filter_open and is freed once.
+        // SAFETY: the pointer came from ood_filter_open (Box::into_raw) and
+        // is freed once, with no other user (the caller's promise).
         let _ = std::panic::catch_unwind(|| drop(unsafe { Box::from_raw(filter) }));
     }
 }
 
 /// Copies the handle's last failure message into `buf` (`len` bytes,
-/// truncated, NUL-terminated); returns the message's full length.
+/// truncated, NUL-terminated); returns the message's full length. The
+/// message is the handle's latest failure from whichever thread made it:
+/// with a handle shared by several threads it can be another thread's. To
+/// read the message of this thread's own failed call, use
+/// `ood_last_error`.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `buf` is NULL
+/// or points to `len` writable bytes.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_last_error(
     filter: *const OodFilter,
     buf: *mut c_char,
     len: usize,
 ) -> usize {
+    // SAFETY: the caller promises NULL or a live handle.
     let Some(f) = (unsafe { filter.as_ref() }) else {
+        // SAFETY: the caller promises `len` writable bytes at a non-NULL `buf`.
         return unsafe { write_message("the filter handle is NULL", buf, len) };
     };
     let message = f
@@ -180,16 +229,23 @@ pub unsafe extern "C" fn ood_filter_last_error(
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
+    // SAFETY: as above; `message` is a copy, apart from `buf`.
     unsafe { write_message(&message, buf, len) }
 }
 
-/// Runs `f` on the filter behind `handle`, recording a failure there.
+/// Runs `f` on the filter behind `handle`, recording a failure there and
+/// as the thread's last error.
+///
+/// # Safety
+///
+/// `handle` is NULL or a live handle from `ood_filter_open`.
 pub(crate) unsafe fn with_filter(
     handle: *const OodFilter,
     f: impl FnOnce(&OodFilter) -> Outcome,
 ) -> OodStatus {
+    // SAFETY: the caller promises NULL or a live handle.
     let Some(h) = (unsafe { handle.as_ref() }) else {
-        return OodStatus::NullArgument;
+        return fail_unguarded(OodStatus::NullArgument, "the filter handle is NULL");
     };
     guard(|m| h.record(m), || f(h))
 }
@@ -202,17 +258,25 @@ fn alpha(a: f64) -> Result<Alpha, Fail> {
 /// transition scores +inf (OOD), and the filter must be freed and opened
 /// again. The first panic's message goes to `buf` (`len` bytes; NULL to
 /// skip).
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `buf` is NULL
+/// or points to `len` writable bytes.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_plugin_panicked(
     filter: *const OodFilter,
     buf: *mut c_char,
     len: usize,
 ) -> bool {
+    // SAFETY: the caller promises NULL or a live handle.
     let Some(h) = (unsafe { filter.as_ref() }) else {
         return false;
     };
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| h.filter.plugin_panicked())) {
         Ok(Some(m)) => {
+            // SAFETY: the caller promises `len` writable bytes at a
+            // non-NULL `buf`.
             unsafe { write_message(&m, buf, len) };
             true
         }
@@ -221,23 +285,36 @@ pub unsafe extern "C" fn ood_filter_plugin_panicked(
 }
 
 /// The latent and control dimensions.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `dz` and `du`
+/// are NULL or point to writable `size_t`s.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_dims(
     filter: *const OodFilter,
     dz: *mut usize,
     du: *mut usize,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let info = h.filter.info();
-            put(dz, info.dz, "dz")?;
-            put(du, info.du, "du")
-        })
-    }
+    let call = |h: &OodFilter| {
+        let info = h.filter.info();
+        // SAFETY: the caller promises a writable `size_t` at a non-NULL `dz`.
+        unsafe { put(dz, info.dz, "dz")? };
+        // SAFETY: as for `dz`.
+        unsafe { put(du, info.du, "du") }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// The calibrated alphas, in calibration order: `*n` is set to their count,
 /// and up to `cap` are written to `out`.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `out` is NULL
+/// or points to `cap` writable doubles; `n` is NULL or points to a writable
+/// `size_t`.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_alphas(
     filter: *const OodFilter,
@@ -245,39 +322,59 @@ pub unsafe extern "C" fn ood_filter_alphas(
     cap: usize,
     n: *mut usize,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let alphas: Vec<f64> = h.filter.alphas().iter().map(|a| a.get()).collect();
-            put(n, alphas.len(), "n")?;
-            copy_out(&alphas, out, cap, "out", false)
-        })
-    }
+    let call = |h: &OodFilter| {
+        let alphas: Vec<f64> = h.filter.alphas().iter().map(|a| a.get()).collect();
+        // SAFETY: the caller promises a writable `size_t` at a non-NULL `n`.
+        unsafe { put(n, alphas.len(), "n")? };
+        // SAFETY: the caller promises `cap` writable doubles at a
+        // non-NULL `out`.
+        unsafe { copy_out(&alphas, out, cap, "out", false) }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// The threshold tau at a calibrated alpha.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `tau` is NULL
+/// or points to a writable float.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_threshold(
     filter: *const OodFilter,
     alpha_level: f64,
     tau: *mut f32,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let t = h.filter.threshold(alpha(alpha_level)?)?;
-            put(tau, t.tau, "tau")
-        })
-    }
+    let call = |h: &OodFilter| {
+        let t = h.filter.threshold(alpha(alpha_level)?)?;
+        // SAFETY: the caller promises a writable float at a non-NULL `tau`.
+        unsafe { put(tau, t.tau, "tau") }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// The conformal p-value (1 + #{calibration scores >= s}) / (n + 1) of a
 /// score; 0 for NaN.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `p_value` is
+/// NULL or points to a writable double.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_p_value(
     filter: *const OodFilter,
     score: f32,
     p_value: *mut f64,
 ) -> OodStatus {
-    unsafe { with_filter(filter, |h| put(p_value, h.filter.p_value(score), "p_value")) }
+    let call = |h: &OodFilter| {
+        // SAFETY: the caller promises a writable double at a non-NULL
+        // `p_value`.
+        unsafe { put(p_value, h.filter.p_value(score), "p_value") }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// Which controls a verb scores besides the reference.
@@ -312,7 +409,15 @@ pub struct OodCandidates {
 /// The most candidate controls a state may have.
 pub const OOD_MAX_CANDIDATES: usize = oodtool::filter::MAX_CANDIDATES;
 
+/// The Rust candidates `c` stands for, on a bundle with `du` controls.
+///
+/// # Safety
+///
+/// `c` is NULL or points to an `OodCandidates` whose `controls`, for an
+/// explicit set, is NULL or holds `n_controls * control_dim` floats that
+/// outlive `'a` unwritten.
 unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidates<'a>, Fail> {
+    // SAFETY: the caller promises NULL or a valid `OodCandidates`.
     let Some(c) = (unsafe { c.as_ref() }) else {
         return Err(Fail::null("candidates"));
     };
@@ -334,6 +439,8 @@ unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidate
                 .n_controls
                 .checked_mul(du)
                 .ok_or_else(|| Fail::new(OodStatus::Usage, "n_controls * Du overflows"))?;
+            // SAFETY: `control_dim == du` (checked above), so the caller's
+            // promise of `n_controls * control_dim` floats is `len` of them.
             Candidates::Explicit(unsafe { slice(c.controls, len, "candidates.controls")? })
         }
         UNIFORM => Candidates::Uniform {
@@ -351,25 +458,42 @@ unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidate
 }
 
 /// How many candidates `candidates` gives (for sizing the buffers).
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`;
+/// `candidates_spec` is NULL or a valid `OodCandidates` (its `controls`
+/// holding `n_controls * control_dim` floats); `k` is NULL or points to a
+/// writable `size_t`.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_candidate_count(
     filter: *const OodFilter,
     candidates_spec: *const OodCandidates,
     k: *mut usize,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let info = h.filter.info();
-            let n = candidates(candidates_spec, info.du)?.count(&info.control)?;
-            put(k, n, "k")
-        })
-    }
+    let call = |h: &OodFilter| {
+        let info = h.filter.info();
+        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
+        let n = unsafe { candidates(candidates_spec, info.du)? }.count(&info.control)?;
+        // SAFETY: the caller promises a writable `size_t` at a non-NULL `k`.
+        unsafe { put(k, n, "k") }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// Scores each candidate control from the state `z` (`z_len` = Dz): up to
 /// `cap` scores (+inf where unscorable), p-values and OOD flags (0/1) at
 /// `alpha`; `p_values`, `ood` and `controls_out` (cap * Du, the candidates
 /// themselves) may be NULL. `*n` is set to the number of candidates.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+/// or holds `z_len` floats; `candidates_spec` is NULL or a valid
+/// `OodCandidates`; each output is NULL or writable for `cap` values
+/// (`controls_out` for `cap * Du` floats); `n` is NULL or points to a
+/// writable `size_t`.
 #[no_mangle]
 pub unsafe extern "C" fn ood_score_controls(
     filter: *const OodFilter,
@@ -384,17 +508,27 @@ pub unsafe extern "C" fn ood_score_controls(
     cap: usize,
     n: *mut usize,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let du = h.filter.info().du;
-            let z = slice(z, z_len, "z")?;
-            let cands = candidates(candidates_spec, du)?;
-            let s = h.filter.score_controls(z, &cands, alpha(alpha_level)?)?;
-            put(n, s.scores.len(), "n")?;
-            copy_out(&s.scores, scores, cap, "scores", false)?;
-            copy_out(&s.p_values, p_values, cap, "p_values", true)?;
-            let flags: Vec<u8> = s.ood.iter().map(|&o| u8::from(o)).collect();
-            copy_out(&flags, ood, cap, "ood", true)?;
+    let call = |h: &OodFilter| {
+        let du = h.filter.info().du;
+        // SAFETY: the caller promises `z_len` floats at a non-NULL `z`.
+        let z = unsafe { slice(z, z_len, "z")? };
+        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
+        let cands = unsafe { candidates(candidates_spec, du)? };
+        let s = h.filter.score_controls(z, &cands, alpha(alpha_level)?)?;
+        // SAFETY: the caller promises a writable `size_t` at a non-NULL `n`.
+        unsafe { put(n, s.scores.len(), "n")? };
+        // SAFETY: the caller promises `cap` writable floats at a
+        // non-NULL `scores`.
+        unsafe { copy_out(&s.scores, scores, cap, "scores", false)? };
+        // SAFETY: `cap` writable doubles at a non-NULL `p_values`.
+        unsafe { copy_out(&s.p_values, p_values, cap, "p_values", true)? };
+        let flags: Vec<u8> = s.ood.iter().map(|&o| u8::from(o)).collect();
+        // SAFETY: `cap` writable bytes at a non-NULL `ood`.
+        unsafe { copy_out(&flags, ood, cap, "ood", true)? };
+        // SAFETY: `cap * Du` writable floats at a non-NULL
+        // `controls_out` (the caller's promise; saturating, so an
+        // overflowing product promises no more than the address space).
+        unsafe {
             copy_out(
                 &s.controls,
                 controls_out,
@@ -402,8 +536,10 @@ pub unsafe extern "C" fn ood_score_controls(
                 "controls_out",
                 true,
             )
-        })
-    }
+        }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// One step of the safety filter.
@@ -458,6 +594,14 @@ impl From<&Decision> for OodDecision {
 /// candidate. The control to execute goes to `control_out` (Du values);
 /// the candidates' scores to `candidate_scores` (up to `scores_cap`; may be
 /// NULL).
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+/// or holds `z_len` floats and `u_ref` `u_len`; `candidates_spec` is NULL
+/// or a valid `OodCandidates`; `decision` is NULL or points to a writable
+/// `OodDecision`; `control_out` is NULL or writable for `control_len`
+/// floats and `candidate_scores` for `scores_cap`.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter(
     filter: *const OodFilter,
@@ -473,16 +617,24 @@ pub unsafe extern "C" fn ood_filter(
     candidate_scores: *mut f32,
     scores_cap: usize,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let du = h.filter.info().du;
-            let z = slice(z, z_len, "z")?;
-            let u_ref = slice(u_ref, u_len, "u_ref")?;
-            let cands = candidates(candidates_spec, du)?;
-            let d = h.filter.filter(z, u_ref, &cands, alpha(alpha_level)?)?;
-            // The decision first: it says how many candidate scores there are.
-            put(decision, OodDecision::from(&d), "decision")?;
-            copy_out(&d.control, control_out, control_len, "control_out", false)?;
+    let call = |h: &OodFilter| {
+        let du = h.filter.info().du;
+        // SAFETY: the caller promises `z_len` floats at a non-NULL `z`.
+        let z = unsafe { slice(z, z_len, "z")? };
+        // SAFETY: the caller promises `u_len` floats at a non-NULL `u_ref`.
+        let u_ref = unsafe { slice(u_ref, u_len, "u_ref")? };
+        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
+        let cands = unsafe { candidates(candidates_spec, du)? };
+        let d = h.filter.filter(z, u_ref, &cands, alpha(alpha_level)?)?;
+        // The decision first: it says how many candidate scores there are.
+        // SAFETY: the caller promises a writable `OodDecision` at a
+        // non-NULL `decision`.
+        unsafe { put(decision, OodDecision::from(&d), "decision")? };
+        // SAFETY: `control_len` writable floats at a non-NULL `control_out`.
+        unsafe { copy_out(&d.control, control_out, control_len, "control_out", false)? };
+        // SAFETY: `scores_cap` writable floats at a non-NULL
+        // `candidate_scores`.
+        unsafe {
             copy_out(
                 &d.candidate_scores,
                 candidate_scores,
@@ -490,14 +642,24 @@ pub unsafe extern "C" fn ood_filter(
                 "candidate_scores",
                 true,
             )
-        })
-    }
+        }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// The filter over `n_states` states at once: `z` [n_states, Dz], `u_ref`
 /// [n_states, Du]; `decisions` gets n_states entries and `controls_out`
 /// [n_states, Du] the controls to execute. With uniform candidates, state
 /// i draws from (seed, i).
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+/// or holds `n_states * Dz` floats and `u_ref` `n_states * Du`;
+/// `candidates_spec` is NULL or a valid `OodCandidates`; `decisions` is
+/// NULL or writable for `n_states` `OodDecision`s and `controls_out` for
+/// `n_states * Du` floats.
 #[no_mangle]
 pub unsafe extern "C" fn ood_filter_batch(
     filter: *const OodFilter,
@@ -509,37 +671,47 @@ pub unsafe extern "C" fn ood_filter_batch(
     decisions: *mut OodDecision,
     controls_out: *mut f32,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let info = h.filter.info();
-            let (dz, du) = (info.dz, info.du);
-            let overflow = || Fail::new(OodStatus::Usage, "n_states is too large");
-            let z = slice(z, n_states.checked_mul(dz).ok_or_else(overflow)?, "z")?;
-            let u_ref = slice(
-                u_ref,
-                n_states.checked_mul(du).ok_or_else(overflow)?,
-                "u_ref",
-            )?;
-            let cands = candidates(candidates_spec, du)?;
-            let out = h
-                .filter
-                .filter_batch(z, u_ref, &cands, alpha(alpha_level)?)?;
-            let flat: Vec<OodDecision> = out.iter().map(OodDecision::from).collect();
-            let controls: Vec<f32> = out.iter().flat_map(|d| d.control.iter().copied()).collect();
-            copy_out(&flat, decisions, n_states, "decisions", false)?;
-            copy_out(
-                &controls,
-                controls_out,
-                n_states * du,
-                "controls_out",
-                false,
-            )
-        })
-    }
+    let call = |h: &OodFilter| {
+        let info = h.filter.info();
+        let (dz, du) = (info.dz, info.du);
+        let overflow = || Fail::new(OodStatus::Usage, "n_states is too large");
+        let (z_len, u_len) = (
+            n_states.checked_mul(dz).ok_or_else(overflow)?,
+            n_states.checked_mul(du).ok_or_else(overflow)?,
+        );
+        // SAFETY: the caller promises `n_states * Dz` floats at a
+        // non-NULL `z`.
+        let z = unsafe { slice(z, z_len, "z")? };
+        // SAFETY: the caller promises `n_states * Du` floats at a
+        // non-NULL `u_ref`.
+        let u_ref = unsafe { slice(u_ref, u_len, "u_ref")? };
+        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
+        let cands = unsafe { candidates(candidates_spec, du)? };
+        let out = h
+            .filter
+            .filter_batch(z, u_ref, &cands, alpha(alpha_level)?)?;
+        let flat: Vec<OodDecision> = out.iter().map(OodDecision::from).collect();
+        let controls: Vec<f32> = out.iter().flat_map(|d| d.control.iter().copied()).collect();
+        // SAFETY: `n_states` writable `OodDecision`s at a non-NULL
+        // `decisions`.
+        unsafe { copy_out(&flat, decisions, n_states, "decisions", false)? };
+        // SAFETY: `n_states * Du` writable floats at a non-NULL
+        // `controls_out` (the product did not overflow: checked above).
+        unsafe { copy_out(&controls, controls_out, u_len, "controls_out", false) }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }
 
 /// Whether `z` lies in the avoid set at `alpha`: every candidate's score is
 /// above tau. The lowest-scoring candidate and its score come with it.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `z` is NULL
+/// or holds `z_len` floats; `candidates_spec` is NULL or a valid
+/// `OodCandidates`; `in_avoid_set`, `best_candidate` and `best_score` are
+/// NULL or writable.
 #[no_mangle]
 pub unsafe extern "C" fn ood_in_avoid_set(
     filter: *const OodFilter,
@@ -551,19 +723,25 @@ pub unsafe extern "C" fn ood_in_avoid_set(
     best_candidate: *mut usize,
     best_score: *mut f32,
 ) -> OodStatus {
-    unsafe {
-        with_filter(filter, |h| {
-            let z = slice(z, z_len, "z")?;
-            let cands = candidates(candidates_spec, h.filter.info().du)?;
-            let a = h.filter.in_avoid_set(z, &cands, alpha(alpha_level)?)?;
-            put(in_avoid_set, a.in_avoid_set, "in_avoid_set")?;
-            if !best_candidate.is_null() {
-                put(best_candidate, a.best_candidate, "best_candidate")?;
-            }
-            if !best_score.is_null() {
-                put(best_score, a.best_score, "best_score")?;
-            }
-            Ok(())
-        })
-    }
+    let call = |h: &OodFilter| {
+        // SAFETY: the caller promises `z_len` floats at a non-NULL `z`.
+        let z = unsafe { slice(z, z_len, "z")? };
+        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
+        let cands = unsafe { candidates(candidates_spec, h.filter.info().du)? };
+        let a = h.filter.in_avoid_set(z, &cands, alpha(alpha_level)?)?;
+        // SAFETY: the caller promises a writable bool at a non-NULL
+        // `in_avoid_set`.
+        unsafe { put(in_avoid_set, a.in_avoid_set, "in_avoid_set")? };
+        if !best_candidate.is_null() {
+            // SAFETY: non-NULL, and the caller promises it writable.
+            unsafe { put(best_candidate, a.best_candidate, "best_candidate")? };
+        }
+        if !best_score.is_null() {
+            // SAFETY: non-NULL, and the caller promises it writable.
+            unsafe { put(best_score, a.best_score, "best_score")? };
+        }
+        Ok(())
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
 }

@@ -5,8 +5,12 @@
 //!
 //! Nothing here decides anything: each function checks its pointers and
 //! lengths, calls the Rust API, and copies the answer out.
-
-#![allow(clippy::missing_safety_doc)]
+//!
+//! Unsafe code: each `unsafe` block holds only the operation that needs it
+//! (a raw pointer read or written, a call to one of the `unsafe fn`
+//! helpers below) and says, in its `// SAFETY:` comment, which promise of
+//! the caller makes it sound. The promises are the `# Safety` sections of
+//! the exported functions.
 
 mod filter;
 #[cfg(test)]
@@ -14,12 +18,35 @@ mod header_test;
 mod installed;
 mod observer;
 
-use std::ffi::{c_char, CStr};
+use std::ffi::{c_char, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
 pub use filter::*;
 pub use observer::*;
+
+thread_local! {
+    /// The calling thread's last failure message (`ood_last_error`).
+    static LAST_ERROR: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
+}
+
+/// Records `message` as the calling thread's last failure.
+pub(crate) fn set_last_error(message: &str) {
+    // A thread being torn down has no slot left; nothing to record then.
+    let _ = LAST_ERROR.try_with(|slot| {
+        if let Ok(mut slot) = slot.try_borrow_mut() {
+            slot.clear();
+            slot.push_str(message);
+        }
+    });
+}
+
+/// Records a failure that no `guard` saw (a NULL handle) and returns its
+/// status.
+pub(crate) fn fail_unguarded(status: OodStatus, message: &str) -> OodStatus {
+    set_last_error(message);
+    status
+}
 
 /// What every function returns.
 #[repr(C)]
@@ -40,6 +67,69 @@ pub enum OodStatus {
     /// oodtool panicked; the panic was caught here. The handle should be
     /// freed and reopened.
     Panic = 6,
+}
+
+impl OodStatus {
+    /// Every status, in the order of their values (0, 1, ...).
+    pub(crate) const ALL: [OodStatus; 7] = [
+        OodStatus::Ok,
+        OodStatus::Internal,
+        OodStatus::Usage,
+        OodStatus::AlphaNotCalibrated,
+        OodStatus::BufferTooSmall,
+        OodStatus::NullArgument,
+        OodStatus::Panic,
+    ];
+
+    /// The status of a value, if it is one.
+    pub(crate) fn from_i32(value: i32) -> Option<OodStatus> {
+        usize::try_from(value)
+            .ok()
+            .and_then(|i| OodStatus::ALL.get(i).copied())
+    }
+
+    /// The human-readable name `ood_status_name` gives.
+    fn description(self) -> &'static CStr {
+        match self {
+            OodStatus::Ok => c"ok",
+            OodStatus::Internal => c"internal failure",
+            OodStatus::Usage => c"bad usage or input",
+            OodStatus::AlphaNotCalibrated => c"alpha not calibrated",
+            OodStatus::BufferTooSmall => c"buffer too small",
+            OodStatus::NullArgument => c"NULL argument",
+            OodStatus::Panic => c"panic",
+        }
+    }
+
+    /// The enumerator's name in the header ("OOD_STATUS_ALPHA_NOT_CALIBRATED"),
+    /// made from the variant's name as cbindgen makes it (`cbindgen.toml`:
+    /// the enum's name as a prefix, ScreamingSnakeCase), so that the two
+    /// cannot drift; the header test checks them against the header.
+    fn symbol(self) -> &'static CStr {
+        static SYMBOLS: std::sync::OnceLock<Vec<CString>> = std::sync::OnceLock::new();
+        let symbols = SYMBOLS.get_or_init(|| {
+            OodStatus::ALL
+                .iter()
+                .map(|s| {
+                    let name = format!("OodStatus{s:?}");
+                    CString::new(screaming_snake(&name)).expect("a variant name has no NUL")
+                })
+                .collect()
+        });
+        &symbols[self as usize]
+    }
+}
+
+/// `OodStatusAlphaNotCalibrated` as `OOD_STATUS_ALPHA_NOT_CALIBRATED`.
+fn screaming_snake(name: &str) -> String {
+    let mut out = String::with_capacity(name.len() + 8);
+    for (i, c) in name.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            out.push('_');
+        }
+        out.push(c.to_ascii_uppercase());
+    }
+    out
 }
 
 /// A failed call: its status and the message for the last-error slot.
@@ -82,7 +172,8 @@ impl From<oodtool::Error> for Fail {
 pub(crate) type Outcome = Result<(), Fail>;
 
 /// Runs `f`, turning a panic into [`OodStatus::Panic`]; `record` receives
-/// the message of a failure.
+/// the message of a failure, which also becomes the calling thread's last
+/// error (`ood_last_error`).
 pub(crate) fn guard(record: impl FnOnce(&str), f: impl FnOnce() -> Outcome) -> OodStatus {
     let fail = match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(())) => return OodStatus::Ok,
@@ -97,12 +188,20 @@ pub(crate) fn guard(record: impl FnOnce(&str), f: impl FnOnce() -> Outcome) -> O
         }
     };
     // A failure to record the message must not unwind across the boundary.
-    let _ = catch_unwind(AssertUnwindSafe(|| record(&fail.message)));
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        set_last_error(&fail.message);
+        record(&fail.message);
+    }));
     fail.status
 }
 
 /// A slice from a pointer and a length; NULL is allowed only for length 0.
 /// A misaligned pointer, or a length no buffer could have, is refused.
+///
+/// # Safety
+///
+/// A non-NULL `ptr` points to `len` initialized values of `T` that nothing
+/// writes while the slice lives.
 pub(crate) unsafe fn slice<'a, T>(ptr: *const T, len: usize, what: &str) -> Result<&'a [T], Fail> {
     if len == 0 {
         return Ok(&[]);
@@ -125,12 +224,19 @@ pub(crate) unsafe fn slice<'a, T>(ptr: *const T, len: usize, what: &str) -> Resu
             format!("`{what}`: {len} values is too many"),
         ));
     }
-    // SAFETY: the caller promises `len` readable values at `ptr`.
+    // SAFETY: `ptr` is non-NULL and aligned, `len * size_of::<T>()` fits
+    // in an isize (both checked above), and the caller promises `len`
+    // initialized values there, unwritten while the slice lives.
     Ok(unsafe { std::slice::from_raw_parts(ptr, len) })
 }
 
 /// Copies `values` into the buffer at `ptr` of `cap` values; a NULL buffer
 /// is skipped when `optional`.
+///
+/// # Safety
+///
+/// A non-NULL `ptr` points to `cap` writable values of `T`, aligned, not
+/// overlapping `values`.
 pub(crate) unsafe fn copy_out<T: Copy>(
     values: &[T],
     ptr: *mut T,
@@ -151,26 +257,41 @@ pub(crate) unsafe fn copy_out<T: Copy>(
     if cap < values.len() {
         return Err(Fail::buffer(what, values.len(), cap));
     }
-    // SAFETY: the caller promises `cap` writable values at `ptr`.
+    // SAFETY: `ptr` is non-NULL and `values.len() <= cap` (checked above);
+    // the caller promises `cap` writable, aligned values there that do not
+    // overlap `values`.
     unsafe { std::ptr::copy_nonoverlapping(values.as_ptr(), ptr, values.len()) };
     Ok(())
 }
 
 /// Writes `value` through `ptr`, which must not be NULL.
+///
+/// # Safety
+///
+/// A non-NULL `ptr` points to a writable, aligned `T`.
 pub(crate) unsafe fn put<T>(ptr: *mut T, value: T, what: &str) -> Outcome {
     if ptr.is_null() {
         return Err(Fail::null(what));
     }
-    // SAFETY: the caller promises a writable `T` at `ptr`.
+    // SAFETY: `ptr` is non-NULL (checked above); the caller promises a
+    // writable, aligned `T` there.
     unsafe { ptr.write(value) };
     Ok(())
 }
 
+/// A path from a NUL-terminated UTF-8 string.
+///
+/// # Safety
+///
+/// A non-NULL `ptr` points to a NUL-terminated string that nothing writes
+/// during the call.
 pub(crate) unsafe fn path(ptr: *const c_char, what: &str) -> Result<PathBuf, Fail> {
     if ptr.is_null() {
         return Err(Fail::null(what));
     }
-    // SAFETY: the caller promises a NUL-terminated string.
+    // SAFETY: `ptr` is non-NULL (checked above); the caller promises a
+    // NUL-terminated string there, unwritten during the call (the string
+    // is copied into the PathBuf before this returns).
     let s = unsafe { CStr::from_ptr(ptr) };
     s.to_str()
         .map(PathBuf::from)
@@ -178,11 +299,19 @@ pub(crate) unsafe fn path(ptr: *const c_char, what: &str) -> Result<PathBuf, Fai
 }
 
 /// Copies `message` into `buf` (`len` bytes), truncated and NUL-terminated;
-/// returns the message's full length in bytes, without the NUL.
+/// returns the message's full length in bytes, without the NUL. A NULL
+/// `buf` or a `len` of 0 writes nothing.
+///
+/// # Safety
+///
+/// A non-NULL `buf` points to `len` writable bytes that do not overlap
+/// `message`.
 pub(crate) unsafe fn write_message(message: &str, buf: *mut c_char, len: usize) -> usize {
     if !buf.is_null() && len > 0 {
         let n = message.len().min(len - 1);
-        // SAFETY: the caller promises `len` writable bytes at `buf`.
+        // SAFETY: `buf` is non-NULL and `n + 1 <= len` bytes are written;
+        // the caller promises `len` writable bytes there, apart from
+        // `message`.
         unsafe {
             std::ptr::copy_nonoverlapping(message.as_ptr().cast::<c_char>(), buf, n);
             buf.add(n).write(0);
@@ -201,15 +330,125 @@ pub extern "C" fn ood_version() -> *const c_char {
 /// status" for a number that is none).
 #[no_mangle]
 pub extern "C" fn ood_status_name(status: i32) -> *const c_char {
-    let s: &'static str = match status {
-        0 => "ok\0",
-        1 => "internal failure\0",
-        2 => "bad usage or input\0",
-        3 => "alpha not calibrated\0",
-        4 => "buffer too small\0",
-        5 => "NULL argument\0",
-        6 => "panic\0",
-        _ => "unknown status\0",
-    };
-    s.as_ptr().cast()
+    OodStatus::from_i32(status)
+        .map_or(c"unknown status", OodStatus::description)
+        .as_ptr()
+}
+
+/// The enumerator's name of a status code, a static string
+/// ("OOD_STATUS_USAGE" for 2), made from the enum itself so that it matches
+/// this header; "unknown status" for a number that is none. The argument
+/// is an `int32_t`, as in `ood_status_name`, so that any number is safe to
+/// pass.
+#[no_mangle]
+pub extern "C" fn ood_status_symbol(status: i32) -> *const c_char {
+    OodStatus::from_i32(status)
+        .map_or(c"unknown status", OodStatus::symbol)
+        .as_ptr()
+}
+
+/// Copies the calling thread's last failure message into `buf` (`len`
+/// bytes, truncated, NUL-terminated; NULL or 0 to only ask its length) and
+/// returns the message's full length in bytes ("" and 0 before any
+/// failure). Every call that fails sets it, on the thread that made the
+/// call, whatever the handle (`ood_filter_open` included, and a NULL
+/// handle); a call that succeeds leaves it. Unlike the per-handle
+/// `ood_filter_last_error`, which shows the handle's latest failure from
+/// any thread, this is the message of this thread's own call, as faiss's
+/// `faiss_get_last_error`: read it on the thread that got the status.
+///
+/// # Safety
+///
+/// `buf` is NULL or points to `len` writable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn ood_last_error(buf: *mut c_char, len: usize) -> usize {
+    let message = LAST_ERROR
+        .try_with(|slot| slot.try_borrow().map(|m| m.clone()).unwrap_or_default())
+        .unwrap_or_default();
+    // SAFETY: the caller promises `len` writable bytes at a non-NULL `buf`;
+    // `message` is this function's own copy, so they cannot overlap.
+    unsafe { write_message(&message, buf, len) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn text(p: *const c_char) -> String {
+        // SAFETY: the functions under test return static NUL-terminated
+        // strings.
+        unsafe { CStr::from_ptr(p) }.to_str().unwrap().to_owned()
+    }
+
+    fn last_error() -> String {
+        let mut buf = [0 as c_char; 256];
+        // SAFETY: `buf` holds 256 writable bytes.
+        let n = unsafe { ood_last_error(buf.as_mut_ptr(), buf.len()) };
+        let s = text(buf.as_ptr());
+        assert_eq!(n, s.len());
+        s
+    }
+
+    #[test]
+    fn status_names_and_symbols_come_from_the_enum() {
+        assert_eq!(text(ood_status_symbol(2)), "OOD_STATUS_USAGE");
+        assert_eq!(
+            text(ood_status_symbol(3)),
+            "OOD_STATUS_ALPHA_NOT_CALIBRATED"
+        );
+        assert_eq!(text(ood_status_symbol(7)), "unknown status");
+        assert_eq!(text(ood_status_symbol(-1)), "unknown status");
+        assert_eq!(text(ood_status_name(2)), "bad usage or input");
+        assert_eq!(text(ood_status_name(99)), "unknown status");
+        for (i, s) in OodStatus::ALL.iter().enumerate() {
+            assert_eq!(*s as usize, i, "ALL is in value order");
+            assert_eq!(OodStatus::from_i32(i as i32), Some(*s));
+        }
+    }
+
+    #[test]
+    fn each_status_symbol_is_the_headers_enumerator_and_the_header_has_no_other() {
+        let header = include_str!(concat!(env!("OUT_DIR"), "/oodtool.h"));
+        let body = header
+            .split("enum OodStatus")
+            .nth(1)
+            .and_then(|rest| rest.split("};").next())
+            .expect("the header declares enum OodStatus");
+        let enumerators: Vec<(String, i32)> = body
+            .lines()
+            .map(str::trim)
+            .filter(|l| l.starts_with("OOD_STATUS_"))
+            .map(|l| {
+                let (name, value) = l.trim_end_matches(',').split_once(" = ").unwrap();
+                (name.to_owned(), value.parse().unwrap())
+            })
+            .collect();
+        assert_eq!(enumerators.len(), OodStatus::ALL.len(), "{enumerators:?}");
+        for (name, value) in enumerators {
+            assert_eq!(text(ood_status_symbol(value)), name);
+        }
+    }
+
+    #[test]
+    fn the_last_error_is_the_calling_threads_own() {
+        set_last_error("main's");
+        let other = std::thread::spawn(|| {
+            assert_eq!(last_error(), "", "a new thread starts with none");
+            let status = guard(|_| {}, || Err(Fail::new(OodStatus::Usage, "the other's")));
+            assert_eq!(status, OodStatus::Usage);
+            last_error()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(other, "the other's");
+        assert_eq!(last_error(), "main's");
+        assert_eq!(guard(|_| {}, || Ok(())), OodStatus::Ok);
+        assert_eq!(last_error(), "main's", "a success leaves it");
+        // SAFETY: NULL with length 0 only asks the length.
+        assert_eq!(unsafe { ood_last_error(std::ptr::null_mut(), 0) }, 6);
+        let mut short = [0x7f as c_char; 4];
+        // SAFETY: `short` holds 4 writable bytes.
+        let n = unsafe { ood_last_error(short.as_mut_ptr(), short.len()) };
+        assert_eq!((n, text(short.as_ptr())), (6, "mai".to_owned()));
+    }
 }

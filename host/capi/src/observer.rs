@@ -7,9 +7,11 @@ use oodtool::filter::{Filter, Observer};
 use oodtool::world_model::bundle::ObsData;
 
 use crate::filter::OodFilter;
-use crate::{copy_out, guard, put, slice, write_message, Fail, OodStatus};
+use crate::{copy_out, fail_unguarded, guard, put, slice, write_message, Fail, OodStatus};
 
 /// One episode's encoder state over a shared filter. One thread at a time.
+/// A failure's message is kept on the observer (`ood_observer_last_error`)
+/// and as the thread's last error (`ood_last_error`).
 pub struct OodObserver {
     observer: Observer<Arc<Filter>>,
     last_error: String,
@@ -43,36 +45,63 @@ const MAX_NDIM: usize = 32;
 
 /// A new observer on `filter`, at the start of an episode. Free it with
 /// `ood_observer_free` before the filter.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle from `ood_filter_open`; `out` is NULL
+/// or points to a writable `OodObserver *`.
 #[no_mangle]
 pub unsafe extern "C" fn ood_observer_new(
     filter: *const OodFilter,
     out: *mut *mut OodObserver,
 ) -> OodStatus {
-    unsafe {
-        crate::filter::with_filter(filter, |h| {
-            let observer = Box::new(OodObserver {
-                observer: Observer::new(Arc::clone(&h.filter)),
-                last_error: String::new(),
-            });
-            put(out, Box::into_raw(observer), "out")
-        })
-    }
+    let call = |h: &OodFilter| {
+        let observer = Box::new(OodObserver {
+            observer: Observer::new(Arc::clone(&h.filter)),
+            last_error: String::new(),
+        });
+        let raw = Box::into_raw(observer);
+        // SAFETY: the caller promises a writable `OodObserver *` at a
+        // non-NULL `out`.
+        let written = unsafe { put(out, raw, "out") };
+        if written.is_err() {
+            // SAFETY: `raw` came from Box::into_raw just above and was
+            // handed to no one.
+            drop(unsafe { Box::from_raw(raw) });
+        }
+        written
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { crate::filter::with_filter(filter, call) }
 }
 
 /// Frees an observer (NULL is ignored).
+///
+/// # Safety
+///
+/// `observer` is NULL or a handle from `ood_observer_new` not yet freed,
+/// and no other thread uses it during or after this call.
 #[no_mangle]
 pub unsafe extern "C" fn ood_observer_free(observer: *mut OodObserver) {
     if !observer.is_null() {
-        // SAFETY: the pointer came from ood_observer_new and is freed once.
+        // SAFETY: the pointer came from ood_observer_new (Box::into_raw) and
+        // is freed once, with no other user (the caller's promise).
         let _ = std::panic::catch_unwind(|| drop(unsafe { Box::from_raw(observer) }));
     }
 }
 
 /// Starts a new episode.
+///
+/// # Safety
+///
+/// `observer` is NULL or a live handle from `ood_observer_new` that no
+/// other thread uses during the call.
 #[no_mangle]
 pub unsafe extern "C" fn ood_observer_reset(observer: *mut OodObserver) -> OodStatus {
+    // SAFETY: the caller promises NULL or a live handle used by this
+    // thread alone.
     let Some(o) = (unsafe { observer.as_mut() }) else {
-        return OodStatus::NullArgument;
+        return fail_unguarded(OodStatus::NullArgument, "the observer handle is NULL");
     };
     o.observer.reset();
     OodStatus::Ok
@@ -82,6 +111,14 @@ pub unsafe extern "C" fn ood_observer_reset(observer: *mut OodObserver) -> OodSt
 /// `u_prev` (`u_len` = Du), the control applied at the previous step
 /// (ignored at an episode's first step and by Markov encoders). The latent
 /// goes to `z_out` (`z_len` >= Dz).
+///
+/// # Safety
+///
+/// `observer` is NULL or a live handle from `ood_observer_new` that no
+/// other thread uses during the call; `observations` is NULL or holds
+/// `n_observations` `OodObservation`s, each with `ndim` sizes at `shape`
+/// and `len` elements of its `dtype` at `data`; `u_prev` is NULL or holds
+/// `u_len` floats; `z_out` is NULL or writable for `z_len` floats.
 #[no_mangle]
 pub unsafe extern "C" fn ood_observer_observe(
     observer: *mut OodObserver,
@@ -92,14 +129,18 @@ pub unsafe extern "C" fn ood_observer_observe(
     z_out: *mut f32,
     z_len: usize,
 ) -> OodStatus {
+    // SAFETY: the caller promises NULL or a live handle used by this
+    // thread alone.
     let Some(o) = (unsafe { observer.as_mut() }) else {
-        return OodStatus::NullArgument;
+        return fail_unguarded(OodStatus::NullArgument, "the observer handle is NULL");
     };
     let mut message = String::new();
     let status = guard(
         |m| message = m.to_owned(),
-        || unsafe {
-            let arrays = slice(observations, n_observations, "observations")?;
+        || {
+            // SAFETY: the caller promises `n_observations` observations at a
+            // non-NULL `observations`.
+            let arrays = unsafe { slice(observations, n_observations, "observations")? };
             let declared = o.observer.filter().with_bundle(|b| {
                 b.manifest
                     .observations
@@ -114,8 +155,8 @@ pub unsafe extern "C" fn ood_observer_observe(
                         format!("observations[{i}].ndim = {}: at most {MAX_NDIM}", a.ndim),
                     ));
                 }
-                // SAFETY: the caller promises `ndim` sizes at `shape`.
-                let shape = slice(a.shape, a.ndim, "observations[i].shape")?;
+                // SAFETY: the caller promises `ndim` sizes at a non-NULL `shape`.
+                let shape = unsafe { slice(a.shape, a.ndim, "observations[i].shape")? };
                 if shape != want.as_slice() {
                     return Err(Fail::new(
                         OodStatus::Usage,
@@ -128,19 +169,25 @@ pub unsafe extern "C" fn ood_observer_observe(
             let data = arrays
                 .iter()
                 .map(|a| match a.dtype {
-                    0 => {
-                        slice(a.data.cast::<f32>(), a.len, "observations[i].data").map(ObsData::F32)
-                    }
-                    1 => slice(a.data.cast::<u8>(), a.len, "observations[i].data").map(ObsData::U8),
+                    // SAFETY: the caller promises `len` elements of the
+                    // stated dtype (here float32) at a non-NULL `data`.
+                    0 => unsafe { slice(a.data.cast::<f32>(), a.len, "observations[i].data") }
+                        .map(ObsData::F32),
+                    // SAFETY: as above, of uint8.
+                    1 => unsafe { slice(a.data.cast::<u8>(), a.len, "observations[i].data") }
+                        .map(ObsData::U8),
                     other => Err(Fail::new(
                         OodStatus::Usage,
                         format!("observations[i].dtype {other} is not an OodDtype"),
                     )),
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            let u_prev = slice(u_prev, u_len, "u_prev")?;
+            // SAFETY: the caller promises `u_len` floats at a non-NULL `u_prev`.
+            let u_prev = unsafe { slice(u_prev, u_len, "u_prev")? };
             let z = o.observer.observe(&data, u_prev)?;
-            copy_out(&z, z_out, z_len, "z_out", false)
+            // SAFETY: the caller promises `z_len` writable floats at a
+            // non-NULL `z_out`.
+            unsafe { copy_out(&z, z_out, z_len, "z_out", false) }
         },
     );
     if status != OodStatus::Ok {
@@ -151,14 +198,25 @@ pub unsafe extern "C" fn ood_observer_observe(
 
 /// Copies the observer's last failure message into `buf` (`len` bytes,
 /// truncated, NUL-terminated); returns the message's full length.
+/// (`ood_last_error` gives the calling thread's, whatever the handle.)
+///
+/// # Safety
+///
+/// `observer` is NULL or a live handle from `ood_observer_new` that no
+/// other thread changes during the call; `buf` is NULL or points to `len`
+/// writable bytes.
 #[no_mangle]
 pub unsafe extern "C" fn ood_observer_last_error(
     observer: *const OodObserver,
     buf: *mut c_char,
     len: usize,
 ) -> usize {
-    match unsafe { observer.as_ref() } {
-        Some(o) => unsafe { write_message(&o.last_error, buf, len) },
-        None => unsafe { write_message("the observer handle is NULL", buf, len) },
-    }
+    // SAFETY: the caller promises NULL or a live handle no one changes now.
+    let message = match unsafe { observer.as_ref() } {
+        Some(o) => o.last_error.as_str(),
+        None => "the observer handle is NULL",
+    };
+    // SAFETY: the caller promises `len` writable bytes at a non-NULL `buf`,
+    // apart from the observer's message.
+    unsafe { write_message(message, buf, len) }
 }

@@ -2,6 +2,7 @@
 //! over one library call.
 
 mod cli;
+mod flags;
 
 use std::process::ExitCode;
 
@@ -34,10 +35,11 @@ fn main() -> ExitCode {
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            // The library names fields; the command line names flags.
+            eprintln!("error: {}", flags::cli_wording(&e.to_string()));
             let mut source = e.chain().nth(1);
             while let Some(cause) = source {
-                eprintln!("  caused by: {cause}");
+                eprintln!("  caused by: {}", flags::cli_wording(&cause.to_string()));
                 source = cause.source();
             }
             let code = if e.downcast_ref::<cli::CheckFailed>().is_some() {

@@ -17,7 +17,7 @@ use oodtool::filter::{self as f, Candidates, Choice, FilterOptions, PluginSearch
 use oodtool::world_model::bundle::ObsData;
 use oodtool::world_model::manifest::Dtype;
 use oodtool::world_model::{Bundle, BundleOptions};
-use oodtool::{Alpha, DiscoveryOptions};
+use oodtool::Alpha;
 use oodtool_sdk::Transitions;
 
 create_exception!(
@@ -265,7 +265,8 @@ static PACKAGE_PLUGINS: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(V
 
 /// Plugin folders: the given ones only; else the package's own plugins
 /// ahead of the documented search order (`OODTOOL_PLUGIN_PATH`, the user
-/// folder, the executable's folder).
+/// folder, the executable's folder): the one rule of every binding,
+/// `host/EMBEDDING.md` ("Finding plugins").
 fn plugin_search(dirs: Option<Vec<PathBuf>>) -> PluginSearch {
     if let Some(dirs) = dirs {
         return PluginSearch::Dirs(dirs);
@@ -274,10 +275,7 @@ fn plugin_search(dirs: Option<Vec<PathBuf>>) -> PluginSearch {
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
-    PluginSearch::SearchOrder(DiscoveryOptions {
-        plugin_dirs: package,
-        ..DiscoveryOptions::default()
-    })
+    PluginSearch::search_order_after(package)
 }
 
 /// Sets the folders searched ahead of the search order when a call names
@@ -295,15 +293,7 @@ fn options(
     allow_infinite_threshold: bool,
     out_of_bounds: &str,
 ) -> PyResult<FilterOptions> {
-    let mut o = FilterOptions::with_plugin_dirs(Vec::<PathBuf>::new());
-    o.plugins = plugin_search(plugin_dirs);
-    o.threads = Threads {
-        onnx: onnx_threads,
-        surrogate: surrogate_threads,
-    };
-    o.allow_unbound_detector = allow_unbound_detector;
-    o.allow_infinite_threshold = allow_infinite_threshold;
-    o.out_of_bounds = match out_of_bounds {
+    let out_of_bounds = match out_of_bounds {
         "reject" => f::OutOfBounds::Reject,
         "score" => f::OutOfBounds::Score,
         other => {
@@ -312,7 +302,15 @@ fn options(
             )))
         }
     };
-    Ok(o)
+    Ok(FilterOptions::default()
+        .plugins(plugin_search(plugin_dirs))
+        .threads(Threads {
+            onnx: onnx_threads,
+            surrogate: surrogate_threads,
+        })
+        .allow_unbound_detector(allow_unbound_detector)
+        .allow_infinite_threshold(allow_infinite_threshold)
+        .out_of_bounds(out_of_bounds))
 }
 
 /// Three arrays (z [n, Dz], u [n, Du], z_pred [n, Dz]): a tuple, or a
@@ -463,7 +461,7 @@ impl Filter {
         );
         let inner = py
             .allow_threads(|| {
-                let registry = o.plugins.registry(o.allow_world_writable);
+                let registry = o.registry();
                 let lib = registry.get(plugin)?;
                 let spec = f::FitSpec {
                     config: &config,

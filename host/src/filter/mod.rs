@@ -113,7 +113,7 @@ impl Filter {
             return Err(Error::input(
                 &meta_path,
                 format!(
-                    "the detector is not calibrated; run `oodtool calibrate --detector {} --data CAL.npz --alpha 0.1` first",
+                    "the detector is not calibrated; calibrate {} on held-out transitions first",
                     detector_dir.display()
                 ),
             ));
@@ -146,13 +146,13 @@ impl Filter {
         if meta.model_sha256.is_none() && !options.allow_unbound_detector {
             return Err(Error::Usage(format!(
                 "{} records no world-model hash (it was fitted on latent files that record none), so nothing shows it belongs to {}; \
-                 fit it with `oodtool fit --model {}`, or set allow_unbound_detector",
+                 fit it through the bundle {} so that it records its hash, or set allow_unbound_detector",
                 detector_dir.display(),
                 bundle_dir.display(),
                 bundle_dir.display()
             )));
         }
-        let registry = options.plugins.registry(options.allow_world_writable);
+        let registry = options.registry();
         let lib = registry.get(&meta.plugin.name)?;
         // The thread count changes no score, so the detector on disk keeps its own.
         apply_threads(&mut meta.config, lib, options.threads.surrogate);

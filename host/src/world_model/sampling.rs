@@ -21,7 +21,7 @@ pub fn sample_successors(
     seed: u64,
 ) -> Result<Encoded> {
     if k == 0 {
-        return Err(Error::Usage("--samples must be at least 1".into()));
+        return Err(Error::Usage("`samples` must be at least 1".into()));
     }
     if bundle.manifest.dynamics.prior.is_empty() {
         return Err(Error::Usage(format!(
@@ -31,7 +31,7 @@ pub fn sample_successors(
     }
     let (dz, du, m) = (bundle.dz(), bundle.du(), enc.rows.len());
     // z, u and z_pred for every sampled row, in f32.
-    let what = format!("--samples {k} ({m} transitions x {k} successors)");
+    let what = format!("`samples` {k} ({m} transitions x {k} successors)");
     limits::product(&what, &[m, k, 2 * dz + du])
         .and_then(|n| limits::allocation(&what, n, 4))
         .map_err(Error::Usage)?;

@@ -589,22 +589,22 @@ pub fn check(
 ) -> Result<(SensitivityReport, Samples)> {
     if !(req.beta > 0.0 && req.beta <= 1.0) {
         return Err(Error::Usage(format!(
-            "--beta must lie in (0, 1], got {}",
+            "`beta` must lie in (0, 1], got {}",
             req.beta
         )));
     }
     if req.k == 0 || req.probes == 0 {
-        return Err(Error::Usage("--k and --probes must be at least 1".into()));
+        return Err(Error::Usage("`k` and `probes` must be at least 1".into()));
     }
     if !(req.g.is_finite() && req.g >= 0.0) {
         return Err(Error::Usage(format!(
-            "--g must be a finite margin >= 0, got {}",
+            "`g` must be a finite margin >= 0, got {}",
             req.g
         )));
     }
     if !(req.tolerance.is_finite() && req.tolerance > 0.0) {
         return Err(Error::Usage(format!(
-            "--tolerance must be a finite number > 0, got {}",
+            "`tolerance` must be a finite number > 0, got {}",
             req.tolerance
         )));
     }
@@ -637,7 +637,7 @@ pub fn check(
     }
     if req.check_jvp && !use_jvp {
         return Err(Error::Usage(format!(
-            "--check-jvp needs a JVP graph; {} has none",
+            "`check_jvp` needs a JVP graph; {} has none",
             bundle.dir.display()
         )));
     }

@@ -4,7 +4,7 @@ use clap::Args;
 use oodtool::filter::audit::write_replay;
 use oodtool::filter::replay::{replay, ReplayCandidates};
 use oodtool::filter::{FilterOptions, OutOfBounds, PluginSearch, Threads};
-use oodtool::{Alpha, DiscoveryOptions, Filter};
+use oodtool::{Alpha, Filter};
 
 use super::{progress::Bars, PluginArgs};
 
@@ -76,25 +76,20 @@ pub struct FilterArgs {
 pub fn run(args: FilterArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     oodtool::output::Format::from_path(&args.out)?;
     let threads = usize::from(args.threads);
-    let options = FilterOptions {
-        plugins: PluginSearch::SearchOrder(DiscoveryOptions {
-            plugin_dirs: plugins.plugin_dir.clone(),
-            ..DiscoveryOptions::default()
-        }),
-        threads: Threads {
+    let options = FilterOptions::default()
+        .plugins(PluginSearch::search_order_after(plugins.plugin_dir.clone()))
+        .threads(Threads {
             onnx: threads,
             surrogate: threads,
-        },
-        allow_world_writable: plugins.allow_world_writable,
-        allow_unbound_detector: args.allow_unbound_detector,
-        allow_infinite_threshold: args.allow_infinite_threshold,
-        out_of_bounds: if args.score_out_of_bounds {
+        })
+        .allow_world_writable(plugins.allow_world_writable)
+        .allow_unbound_detector(args.allow_unbound_detector)
+        .allow_infinite_threshold(args.allow_infinite_threshold)
+        .out_of_bounds(if args.score_out_of_bounds {
             OutOfBounds::Score
         } else {
             OutOfBounds::Reject
-        },
-        ..FilterOptions::with_plugin_dirs(Vec::<PathBuf>::new())
-    };
+        });
     let filter = Filter::open(&args.model, &args.detector, &options)?;
     for note in filter.notes() {
         eprintln!("note: {note}");

@@ -1,5 +1,5 @@
 use clap::Args;
-use oodtool::discovery::Status;
+use oodtool::discovery::{Origin, Status, PLUGIN_PATH_ENV};
 use serde_json::json;
 
 use super::PluginArgs;
@@ -61,7 +61,7 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
             .entries
             .iter()
             .map(|e| {
-                let mut v = json!({"path": e.path, "origin": e.origin.label()});
+                let mut v = json!({"path": e.path, "origin": label(e.origin)});
                 match &e.status {
                     Status::Loaded(l) => {
                         v["status"] = "loaded".into();
@@ -85,7 +85,7 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         let searched: Vec<_> = registry
             .searched
             .iter()
-            .map(|(d, o)| json!({"dir": d, "origin": o.label()}))
+            .map(|(d, o)| json!({"dir": d, "origin": label(*o)}))
             .collect();
         return super::print_json(&json!({"searched": searched, "plugins": entries}));
     }
@@ -99,7 +99,7 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
                 l.info().name,
                 l.info().version,
                 e.path.display(),
-                e.origin.label(),
+                label(e.origin),
                 l.sdk_version(),
                 if l.supports_layout() {
                     ""
@@ -124,7 +124,17 @@ pub fn run(args: PluginsArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     }
     println!("\nsearched, in order:");
     for (d, o) in &registry.searched {
-        println!("  {} ({})", d.display(), o.label());
+        println!("  {} ({})", d.display(), label(*o));
     }
     Ok(())
+}
+
+/// How the listing names where a folder came from.
+fn label(origin: Origin) -> &'static str {
+    match origin {
+        Origin::PluginDir => "--plugin-dir",
+        Origin::EnvPath => PLUGIN_PATH_ENV,
+        Origin::UserDir => "user data folder",
+        Origin::ExeDir => "beside the executable",
+    }
 }
