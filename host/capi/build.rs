@@ -10,6 +10,7 @@ fn main() {
     println!("cargo:rerun-if-changed=src/lib.rs");
     println!("cargo:rerun-if-changed=src/filter.rs");
     println!("cargo:rerun-if-changed=src/observer.rs");
+    println!("cargo:rerun-if-changed=src/monitor.rs");
     println!("cargo:rerun-if-changed=cbindgen.toml");
     let config = cbindgen::Config::from_file(dir.join("cbindgen.toml")).expect("cbindgen.toml");
     let out = PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets it")).join("oodtool.h");

@@ -25,6 +25,7 @@ pub(crate) mod fileio;
 pub mod filter;
 pub mod fit;
 pub mod metrics;
+pub mod monitor;
 pub mod npz;
 mod npz_guard;
 pub mod npz_stream;

@@ -215,28 +215,36 @@ fn c_and_cpp_programs_reproduce_the_rust_api() {
     assert_eq!(next("uncalibrated"), vec!["3", "named"]);
 }
 
-#[test]
-fn hostile_inputs_through_the_c_api_get_a_status_and_a_message_never_an_abort() {
+/// Compiles a C test program of `tests/c` against an installed prefix (with
+/// `-lm -pthread`) and runs it on the fixture bundle and detector; its
+/// stdout, once it has exited 0.
+fn run_c_test(source: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let prefix = dir.path().join("prefix");
     install(&prefix);
     let mut flags = pkg_config(&prefix);
-    flags.push("-lm".into());
-    let exe = dir.path().join("hostile");
-    compile("cc", "-std=c11", "tests/c/hostile.c", &exe, &flags, &prefix);
+    flags.extend(["-lm".to_owned(), "-pthread".to_owned()]);
+    let exe = dir.path().join("test");
+    compile("cc", "-std=c11", source, &exe, &flags, &prefix);
     let o = Command::new(&exe)
         .arg(model_fixture("mlp"))
         .arg(detector())
         .arg(profile_dir())
         .output()
         .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(
         o.status.success(),
-        "exit {:?}\n{out}{}",
+        "{source}: exit {:?}\n{out}{}",
         o.status,
         String::from_utf8_lossy(&o.stderr)
     );
+    out
+}
+
+#[test]
+fn hostile_inputs_through_the_c_api_get_a_status_and_a_message_never_an_abort() {
+    let out = run_c_test("tests/c/hostile.c");
     assert!(out.contains("all hostile inputs handled"), "{out}");
     assert!(
         out.lines().filter(|l| l.starts_with("ok ")).count() >= 25,
@@ -246,37 +254,17 @@ fn hostile_inputs_through_the_c_api_get_a_status_and_a_message_never_an_abort() 
 
 #[test]
 fn two_threads_erring_differently_on_one_filter_each_read_their_own_last_error() {
-    let dir = tempfile::tempdir().unwrap();
-    let prefix = dir.path().join("prefix");
-    install(&prefix);
-    let mut flags = pkg_config(&prefix);
-    flags.push("-pthread".into());
-    let exe = dir.path().join("last_error");
-    compile(
-        "cc",
-        "-std=c11",
-        "tests/c/last_error.c",
-        &exe,
-        &flags,
-        &prefix,
-    );
-    let o = Command::new(&exe)
-        .arg(model_fixture("mlp"))
-        .arg(detector())
-        .arg(profile_dir())
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "exit {:?}\n{out}{}",
-        o.status,
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let out = run_c_test("tests/c/last_error.c");
     assert!(out.contains("last error is per thread"), "{out}");
     assert!(
         out.contains("ok the wrong-z thread reads its own message every round")
             && out.contains("ok the uncalibrated thread reads its own message every round"),
         "{out}"
     );
+}
+
+#[test]
+fn the_monitor_through_the_c_api_alarms_saves_and_restores() {
+    let out = run_c_test("tests/c/monitor.c");
+    assert!(out.contains("monitor ok"), "{out}");
 }

@@ -64,6 +64,9 @@ typedef enum OodDtype {
 // thread (`ood_last_error`).
 typedef struct OodFilter OodFilter;
 
+// A monitor over a filter's calibration scores. One thread at a time.
+typedef struct OodMonitor OodMonitor;
+
 // One episode's encoder state over a shared filter. One thread at a time.
 // A failure's message is kept on the observer (`ood_observer_last_error`)
 // and as the thread's last error (`ood_last_error`).
@@ -142,6 +145,46 @@ typedef struct OodDecision {
   // the plugin instance has panicked.
   size_t n_warnings;
 } OodDecision;
+
+// How a monitor bets and alarms. Start from `ood_monitor_config_default()`.
+typedef struct OodMonitorConfig {
+  // An `OodMartingale`.
+  uint32_t martingale;
+  double eps;
+  double jump_rate;
+  // The martingale alarms at 1/delta: under exchangeability, with
+  // probability at most delta over the whole deployment.
+  double delta;
+  uint64_t seed;
+  // false: p-values against the calibration scores and every earlier
+  // score (independent and uniform under exchangeability, as the alarm's
+  // guarantee needs); true: against the calibration scores alone.
+  bool calibration_only;
+  // CUSUM and Shiryaev-Roberts alarm level (no Ville guarantee); 0 for
+  // the default, 10^4.
+  double change_threshold;
+  // Adaptive conformal inference's step size; 0 leaves it off.
+  double aci_gamma;
+  double aci_alpha;
+} OodMonitorConfig;
+
+// What one step did. Step numbers count from 1; 0 means "not yet".
+typedef struct OodMonitorUpdate {
+  uint64_t t;
+  double p_value;
+  // ln M_t (M_t itself may overflow a double).
+  double log_martingale;
+  // The martingale has reached 1/delta; the alarm stays raised until
+  // `ood_monitor_reset`.
+  bool alarm;
+  uint64_t alarm_at;
+  double log_cusum;
+  double log_shiryaev_roberts;
+  uint64_t cusum_alarm_at;
+  uint64_t shiryaev_roberts_alarm_at;
+  // With ACI, the level of the next step; NaN without.
+  double aci_alpha;
+} OodMonitorUpdate;
 
 // One observation array of a step, as the bundle's manifest declares it:
 // `len` elements of `dtype` (an `OodDtype`) at `data`, row-major, of
@@ -382,6 +425,118 @@ enum OodStatus ood_in_avoid_set(const struct OodFilter *filter,
                                 bool *in_avoid_set,
                                 size_t *best_candidate,
                                 float *best_score);
+
+// The defaults: the simple mixture, delta 0.01, seed 0, online p-values,
+// no ACI.
+struct OodMonitorConfig ood_monitor_config_default(void);
+
+// A new monitor over `filter`'s calibration scores (`config` NULL for the
+// defaults). Free it with `ood_monitor_free`; it does not borrow the
+// filter.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle from `ood_filter_open`; `config` is
+// NULL or points to an `OodMonitorConfig`; `out` is NULL or writable.
+enum OodStatus ood_monitor_new(const struct OodFilter *filter,
+                               const struct OodMonitorConfig *config_in,
+                               struct OodMonitor **out);
+
+// A new monitor over `n_reference` reference values in place of a
+// filter's calibration scores: one statistic per calibration episode (its
+// largest score, say), when the monitor is fed one statistic per
+// deployment episode, since steps within an episode are not exchangeable.
+//
+// # Safety
+//
+// `reference` is NULL or holds `n_reference` readable floats; `config` is
+// NULL or points to an `OodMonitorConfig`; `out` is NULL or writable.
+enum OodStatus ood_monitor_new_with_reference(const float *reference,
+                                              size_t n_reference,
+                                              const struct OodMonitorConfig *config_in,
+                                              struct OodMonitor **out);
+
+// Frees a monitor (NULL is ignored).
+//
+// # Safety
+//
+// `monitor` is NULL or came from `ood_monitor_new` or
+// `ood_monitor_restore`, and is freed once.
+void ood_monitor_free(struct OodMonitor *monitor);
+
+// One step: the score of the transition executed (NaN or +inf when it
+// could not be scored: it fails closed).
+//
+// # Safety
+//
+// `monitor` is NULL or a live handle; `update` is NULL or writable.
+enum OodStatus ood_monitor_update_score(struct OodMonitor *monitor,
+                                        float score,
+                                        struct OodMonitorUpdate *update);
+
+// One step from the filter's decision: the reference's score when it was
+// kept (`chosen == -1`), else the chosen candidate's (`best_score`).
+//
+// # Safety
+//
+// `monitor` is NULL or a live handle; `decision` is NULL or points to a
+// decision `ood_filter` wrote; `update` is NULL or writable.
+enum OodStatus ood_monitor_update_decision(struct OodMonitor *monitor,
+                                           const struct OodDecision *decision,
+                                           struct OodMonitorUpdate *update);
+
+// One step from a p-value computed elsewhere (it must be valid).
+//
+// # Safety
+//
+// `monitor` is NULL or a live handle; `update` is NULL or writable.
+enum OodStatus ood_monitor_update_p_value(struct OodMonitor *monitor,
+                                          double p_value,
+                                          struct OodMonitorUpdate *update);
+
+// Starts over: M = 1, no alarm, the online reference back to the
+// calibration scores.
+//
+// # Safety
+//
+// `monitor` is NULL or a live handle.
+enum OodStatus ood_monitor_reset(struct OodMonitor *monitor);
+
+// The monitor's whole state as JSON, to save across a reboot: up to `cap`
+// bytes with a NUL go to `buf`, and `*len` is set to the JSON's length
+// without the NUL (call with `cap` 0 to size the buffer:
+// `BUFFER_TOO_SMALL`).
+//
+// # Safety
+//
+// `monitor` is NULL or a live handle; `buf` is NULL or holds `cap`
+// writable bytes; `len` is NULL or writable.
+enum OodStatus ood_monitor_save(const struct OodMonitor *monitor,
+                                char *buf,
+                                size_t cap,
+                                size_t *len);
+
+// A monitor restored from JSON `ood_monitor_save` wrote (`json_len`
+// bytes), over `filter`'s calibration scores; refused for another
+// detector's.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle; `json` is NULL or holds `json_len`
+// readable bytes; `out` is NULL or writable.
+enum OodStatus ood_monitor_restore(const struct OodFilter *filter,
+                                   const char *json,
+                                   size_t json_len,
+                                   struct OodMonitor **out);
+
+// Copies the monitor's last failure message into `buf` (`len` bytes,
+// truncated, NUL-terminated); returns the message's full length.
+//
+// # Safety
+//
+// `monitor` is NULL or a live handle; `buf` is NULL or holds `len`
+// writable bytes.
+size_t ood_monitor_last_error(const struct OodMonitor *monitor, char *buf, size_t len);
 
 // A new observer on `filter`, at the start of an episode. Free it with
 // `ood_observer_free` before the filter.

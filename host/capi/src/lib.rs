@@ -16,6 +16,7 @@ mod filter;
 #[cfg(test)]
 mod header_test;
 mod installed;
+mod monitor;
 mod observer;
 
 use std::ffi::{c_char, CStr, CString};
@@ -23,6 +24,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
 pub use filter::*;
+pub use monitor::*;
 pub use observer::*;
 
 thread_local! {

@@ -4,6 +4,8 @@
 //! uint8); every verb releases the GIL while it runs. The logic is the Rust
 //! API's; this module only converts.
 
+mod monitor;
+
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -60,6 +62,8 @@ enum Want<'a> {
     Rows(usize),
     /// Exactly this shape (an observation as the manifest declares it).
     Exact(&'a [usize]),
+    /// One dimension, any length.
+    Any,
 }
 
 impl Want<'_> {
@@ -72,6 +76,7 @@ impl Want<'_> {
                 format!("[n, {d}]"),
             ),
             Want::Exact(s) => (shape == s, 1, format!("{s:?}")),
+            Want::Any => (shape.len() == 1, 1, "[n]".into()),
         };
         if ok {
             Ok(rows)
@@ -739,6 +744,7 @@ fn _oodtool(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Decision>()?;
     m.add_class::<Uniform>()?;
     m.add_class::<Discrete>()?;
+    m.add_class::<monitor::Monitor>()?;
     m.add_function(wrap_pyfunction!(use_onnxruntime, m)?)?;
     m.add_function(wrap_pyfunction!(use_package_plugins, m)?)?;
     m.add("OodError", m.py().get_type::<OodError>())?;

@@ -171,6 +171,7 @@ impl Filter {
             candidates: set,
             tau: threshold.tau,
             warnings,
+            monitor: None,
         })
     }
 }

@@ -23,6 +23,7 @@ mod candidates;
 pub mod deadline;
 mod lookahead;
 mod memory;
+mod monitored;
 mod observer;
 mod options;
 pub mod replay;
@@ -69,6 +70,8 @@ pub struct Filter {
     thresholds: Vec<Threshold>,
     notes: Vec<Warning>,
     out_of_bounds: OutOfBounds,
+    /// The monitor of [`FilterOptions::monitor`], fed by `filter`.
+    monitor: Option<Mutex<crate::monitor::Monitor>>,
 }
 
 /// The relative distance within which an alpha asked for is the calibrated
@@ -234,7 +237,12 @@ impl Filter {
             recurrent: bundle.is_recurrent(),
             n_calibration: calibration.n(),
         };
+        let monitor = options
+            .monitor
+            .map(|c| crate::monitor::Monitor::new(calibration.scores(), c).map(Mutex::new))
+            .transpose()?;
         Ok(Filter {
+            monitor,
             bundle: Mutex::new(bundle),
             surrogate: deadline::Surrogate::new(surrogate, options.deadline)?,
             info,

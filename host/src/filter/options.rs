@@ -160,6 +160,13 @@ pub struct FilterOptions {
     /// plugin call cannot be preempted in-process (see `filter::deadline`).
     pub deadline: Option<std::time::Duration>,
     pub out_of_bounds: OutOfBounds,
+    /// A monitor the filter owns (`None`, the default: none). Each
+    /// single-state `filter` call then feeds it the decision's executed
+    /// transition, and the decision carries the monitor's update; with ACI
+    /// configured, the call thresholds at ACI's level instead of the
+    /// calibrated alpha's. Batched and lookahead calls, whose decisions are
+    /// not all executed, leave it alone. See `crate::monitor`.
+    pub monitor: Option<crate::monitor::MonitorConfig>,
 }
 
 impl Default for FilterOptions {
@@ -173,6 +180,7 @@ impl Default for FilterOptions {
             warm_up_rows: 65,
             deadline: None,
             out_of_bounds: OutOfBounds::Reject,
+            monitor: None,
         }
     }
 }
@@ -187,6 +195,12 @@ impl FilterOptions {
     /// Where the plugin is looked for.
     pub fn plugins(mut self, search: PluginSearch) -> Self {
         self.plugins = search;
+        self
+    }
+
+    /// A monitor the filter owns ([`FilterOptions::monitor`]).
+    pub fn monitor(mut self, config: crate::monitor::MonitorConfig) -> Self {
+        self.monitor = Some(config);
         self
     }
 

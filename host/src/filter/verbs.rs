@@ -128,6 +128,10 @@ pub struct Decision {
     /// the planner should choose its fallback.
     pub all_ood: bool,
     pub warnings: Vec<Warning>,
+    /// The update of the filter's own monitor (`FilterOptions::monitor`),
+    /// after this decision's executed transition; `None` without one, and
+    /// from the batched and lookahead verbs.
+    pub monitor: Option<crate::monitor::MonitorUpdate>,
 }
 
 impl Decision {
@@ -366,6 +370,10 @@ impl Filter {
     /// at or below tau, and otherwise picks the lowest-scoring candidate
     /// (the lowest index among ties). `u_ref` is scored on its own, not as
     /// a candidate. At least one candidate is needed.
+    ///
+    /// With a monitor of its own (`FilterOptions::monitor`), the decision's
+    /// executed transition is fed to it and the update comes back in
+    /// `Decision::monitor`; with ACI on, tau is ACI's for this step.
     pub fn filter(
         &self,
         z: &[f32],
@@ -374,8 +382,16 @@ impl Filter {
         alpha: Alpha,
     ) -> Result<Decision> {
         self.check_state(z, 1)?;
-        let mut out = self.filter_batch(z, u_ref, candidates, alpha)?;
-        Ok(out.pop().expect("one state, one decision"))
+        let mut threshold = self.threshold(alpha)?;
+        if let Some(tau) = self.monitor.as_ref().and_then(|m| lock(m).aci_tau()) {
+            threshold.tau = tau;
+        }
+        let mut out = self.filter_batch_at(z, u_ref, candidates, threshold)?;
+        let mut d = out.pop().expect("one state, one decision");
+        if let Some(m) = &self.monitor {
+            d.monitor = Some(lock(m).update_decision(&d));
+        }
+        Ok(d)
     }
 
     /// The filter over many states at once (MPPI, CEM): `z` [n, Dz], `u_ref`
@@ -389,7 +405,16 @@ impl Filter {
         candidates: &Candidates<'_>,
         alpha: Alpha,
     ) -> Result<Vec<Decision>> {
-        let threshold = self.threshold(alpha)?;
+        self.filter_batch_at(z, u_ref, candidates, self.threshold(alpha)?)
+    }
+
+    fn filter_batch_at(
+        &self,
+        z: &[f32],
+        u_ref: &[f32],
+        candidates: &Candidates<'_>,
+        threshold: Threshold,
+    ) -> Result<Vec<Decision>> {
         let (dz, du) = (self.info.dz, self.info.du);
         let n = self.count_states(z)?;
         self.check_control(u_ref, n, "u_ref")?;
@@ -473,6 +498,7 @@ impl Filter {
                 tau: threshold.tau,
                 all_ood,
                 warnings,
+                monitor: None,
             });
             start = range.end;
         }

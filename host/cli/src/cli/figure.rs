@@ -20,7 +20,7 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-fn ensure_font() -> Result<()> {
+pub(crate) fn ensure_font() -> Result<()> {
     static OK: OnceLock<bool> = OnceLock::new();
     let ok = *OK.get_or_init(|| {
         register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular()).is_ok()
@@ -117,12 +117,17 @@ pub fn write(path: &Path, report: &PerturbReport) -> Result<()> {
             .map_err(|e| anyhow!("{e}"))?;
         root.present().map_err(|e| anyhow!("{e}"))?;
     }
+    write_png(path, &rgb, SIZE)
+}
+
+/// Encodes an RGB buffer and writes it atomically.
+pub(crate) fn write_png(path: &Path, rgb: &[u8], size: (u32, u32)) -> Result<()> {
     let mut out = Vec::new();
     {
-        let mut enc = png::Encoder::new(&mut out, SIZE.0, SIZE.1);
+        let mut enc = png::Encoder::new(&mut out, size.0, size.1);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        enc.write_header()?.write_image_data(&rgb)?;
+        enc.write_header()?.write_image_data(rgb)?;
     }
     oodtool::perturb::write_bytes(path, &out)?;
     Ok(())

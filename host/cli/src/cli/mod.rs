@@ -5,6 +5,8 @@ mod figure;
 mod filter;
 mod fit;
 mod inspect;
+mod monitor;
+mod monitor_figure;
 mod perturb;
 mod plugins;
 mod progress;
@@ -107,6 +109,7 @@ pub enum Command {
     Sensitivity(sensitivity::SensitivityArgs),
     Perturb(perturb::PerturbArgs),
     Synth(synth::SynthArgs),
+    Monitor(monitor::MonitorArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -123,6 +126,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sensitivity(a) => sensitivity::run(a, &cli.plugins),
         Command::Perturb(a) => perturb::run(a, &cli.plugins),
         Command::Synth(a) => synth::run(a),
+        Command::Monitor(a) => monitor::run(a, &cli.plugins),
     }
 }
 
