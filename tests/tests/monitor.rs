@@ -442,3 +442,90 @@ fn a_filter_that_owns_a_monitor_reports_it_in_every_decision_and_acis_tau() {
         .restore_own_monitor(f.own_monitor_state().unwrap())
         .is_err());
 }
+
+/// Rows `keep` of the latent file `from` (z, u, z_pred, z_next, episode),
+/// with `shift` added to z_next, written to `to`.
+fn latent_rows(from: &Path, to: &Path, keep: &[usize], shift: f32) {
+    use ndarray::{Array1, Array2, Axis};
+    let mut npz = ndarray_npy::NpzReader::new(std::fs::File::open(from).unwrap()).unwrap();
+    let mut w = ndarray_npy::NpzWriter::new(std::fs::File::create(to).unwrap());
+    for key in ["z", "u", "z_pred", "z_next"] {
+        let a: Array2<f32> = npz.by_name(&format!("{key}.npy")).unwrap();
+        let mut rows = a.select(Axis(0), keep);
+        if key == "z_next" {
+            rows.mapv_inplace(|v| v + shift);
+        }
+        w.add_array(key, &rows).unwrap();
+    }
+    let e: Array1<i64> = npz.by_name("episode.npy").unwrap();
+    w.add_array("episode", &e.select(Axis(0), keep)).unwrap();
+    w.finish().unwrap();
+}
+
+#[test]
+fn the_world_models_surprise_is_watched_against_the_calibration_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = model_fixture("mlp");
+    let obs = model.join("obs.npz");
+    ok(
+        d,
+        &[
+            "encode",
+            "--model",
+            model.to_str().unwrap(),
+            "--obs",
+            obs.to_str().unwrap(),
+            "--out",
+            "log.npz",
+        ],
+    );
+    let (_, episode) = encoded_fixture("mlp");
+    let (cal, rest): (Vec<usize>, Vec<usize>) =
+        (0..episode.len()).partition(|&i| episode[i] % 2 == 0);
+    latent_rows(&d.join("log.npz"), &d.join("cal.npz"), &cal, 0.0);
+    latent_rows(&d.join("log.npz"), &d.join("same.npz"), &rest, 0.0);
+    latent_rows(&d.join("log.npz"), &d.join("moved.npz"), &rest, 1.0);
+    let watch = |data: &str| {
+        json(&ok(
+            d,
+            &[
+                "monitor",
+                "--statistic",
+                "surprise",
+                "--data",
+                data,
+                "--calibration-data",
+                "cal.npz",
+                "--json",
+            ],
+        ))
+    };
+    let same = watch("same.npz");
+    assert!(same["alarm_at"].is_null(), "{same}");
+    let moved = watch("moved.npz");
+    assert!(
+        moved["alarm_at"].as_u64().is_some_and(|t| t < 20),
+        "{moved}"
+    );
+    // Without z_next the surprise cannot be computed, and the file is named.
+    Set::gaussian(50, 8, 2, 0.0, 0).write(&d.join("plain.npz"));
+    let o = oodtool(
+        d,
+        &[
+            "monitor",
+            "--statistic",
+            "surprise",
+            "--data",
+            "plain.npz",
+            "--calibration-data",
+            "cal.npz",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("plain.npz") && stderr(&o).contains("z_next"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -21,6 +21,7 @@ pub mod log;
 pub mod martingale;
 pub mod pvalue;
 pub mod simulate;
+pub mod surprise;
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};

@@ -4,6 +4,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use oodtool::monitor::episodes::{self, EpisodeStatistic};
 use oodtool::monitor::simulate::{Shift, Simulation};
+use oodtool::monitor::surprise::surprise;
 use oodtool::monitor::{log, Kind, Monitor, MonitorConfig, MonitorState, MonitorUpdate, Reference};
 use oodtool::scoring::score_file;
 
@@ -32,9 +33,17 @@ use super::{progress::Bars, CheckFailed, PluginArgs};
 /// interval, and with --shift the detection delay after the change.
 #[derive(Debug, Args)]
 pub struct MonitorArgs {
-    /// A calibrated detector: its calibration scores are the reference.
-    #[arg(long, value_name = "DIR", required_unless_present = "simulate")]
+    /// A calibrated detector: its calibration scores are the reference
+    /// (not needed with --statistic surprise).
+    #[arg(long, value_name = "DIR")]
     pub detector: Option<PathBuf>,
+    /// What is watched: the detector's score of each transition, or the
+    /// world model's surprise ||z_pred - z_next||^2, which sees a change of
+    /// the dynamics that leaves the visited states alike (the detector
+    /// scores the model's own prediction and cannot). The surprise needs
+    /// --data and --calibration-data with `z_next`, as `encode` writes them.
+    #[arg(long, value_enum, default_value_t = Statistic::Score)]
+    pub statistic: Statistic,
     /// Transitions to score and watch, in deployment order.
     #[arg(long, value_name = "NPZ", conflicts_with_all = ["scores", "simulate"])]
     pub data: Option<PathBuf>,
@@ -94,16 +103,11 @@ pub struct MonitorArgs {
     /// the same statistic of the calibration episodes (--calibration-data):
     /// steps within an episode are correlated, and a step-by-step
     /// martingale's guarantee needs exchangeable observations.
-    #[arg(
-        long,
-        value_enum,
-        requires = "calibration_data",
-        conflicts_with = "simulate"
-    )]
+    #[arg(long, value_enum, conflicts_with = "simulate")]
     pub per_episode: Option<PerEpisode>,
     /// The detector's calibration transitions (.npz with `episode`), for
-    /// --per-episode.
-    #[arg(long, value_name = "NPZ", requires = "per_episode")]
+    /// --per-episode and --statistic surprise.
+    #[arg(long, value_name = "NPZ")]
     pub calibration_data: Option<PathBuf>,
     /// Exit 3 when the martingale's alarm fired.
     #[arg(long, conflicts_with = "simulate")]
@@ -147,6 +151,12 @@ pub enum Bet {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Statistic {
+    Score,
+    Surprise,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PerEpisode {
     Max,
     Mean,
@@ -186,51 +196,25 @@ pub fn run(args: MonitorArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
     if args.sim.simulate {
         return simulate(&args, config);
     }
-    let dir = args.detector.as_ref().expect("clap requires it");
-    let score = |data: &std::path::Path| -> anyhow::Result<Vec<f32>> {
-        let table = score_file(
-            dir,
-            data,
-            None,
-            true,
-            &mut args.model.loader()?,
-            &plugins.registry(),
-            &Bars::new(),
-        )?;
-        Ok(table.scored.scores)
-    };
-    let scores = match (&args.data, &args.scores) {
-        (Some(data), None) => score(data)?,
-        (None, Some(path)) => log::read_scores(path)?,
-        _ => anyhow::bail!(oodtool::Error::Usage(
-            "give the log to watch: --data TRANSITIONS.npz or --scores FILE.csv".into()
-        )),
-    };
-    let meta = oodtool::detector::read_meta(dir)?;
-    let Some(cal) = meta.calibration()? else {
-        anyhow::bail!(oodtool::Error::Usage(format!(
-            "{} is not calibrated: the monitor ranks against its calibration scores",
-            dir.display()
-        )));
-    };
-    let (scores, reference) = match (args.per_episode, &args.calibration_data, &args.data) {
-        (Some(stat), Some(cal_data), Some(data)) => {
+    let (scores, reference) = watched(&args, plugins)?;
+    let (scores, reference) = match args.per_episode {
+        Some(stat) => {
             let stat = match stat {
                 PerEpisode::Max => EpisodeStatistic::Max,
                 PerEpisode::Mean => EpisodeStatistic::Mean,
             };
-            let cal_scores = score(cal_data)?;
-            same_calibration(cal_data, &cal_scores, cal.scores())?;
-            let cal_stats = episodes::statistics(&cal_scores, &episode_ids(cal_data)?, stat)
-                .map_err(|e| oodtool::Error::input(cal_data, e.to_string()))?;
-            let stats = episodes::statistics(&scores, &episode_ids(data)?, stat)
-                .map_err(|e| oodtool::Error::input(data, e.to_string()))?;
-            (stats, cal_stats)
+            let (Some(data), Some(cal_data)) = (&args.data, &args.calibration_data) else {
+                anyhow::bail!(oodtool::Error::Usage(
+                    "--per-episode needs the log as --data and --calibration-data (their `episode` ids)".into()
+                ));
+            };
+            let per = |values: &[f32], path: &std::path::Path| -> anyhow::Result<Vec<f32>> {
+                episodes::statistics(values, &episode_ids(path)?, stat)
+                    .map_err(|e| oodtool::Error::input(path, e.to_string()).into())
+            };
+            (per(&scores, data)?, per(&reference, cal_data)?)
         }
-        (Some(_), _, None) => anyhow::bail!(oodtool::Error::Usage(
-            "--per-episode needs the log as --data (its `episode` ids)".into()
-        )),
-        _ => (scores, cal.scores().to_vec()),
+        None => (scores, reference),
     };
     let cal = oodtool::Calibration::new(&reference)?;
     let mut monitor = match args.state.as_ref().filter(|p| p.exists()) {
@@ -273,6 +257,62 @@ pub fn run(args: MonitorArgs, plugins: &PluginArgs) -> anyhow::Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// The values watched, one per transition of the log, and the reference
+/// they are ranked against, one per calibration transition.
+fn watched(args: &MonitorArgs, plugins: &PluginArgs) -> anyhow::Result<(Vec<f32>, Vec<f32>)> {
+    if args.statistic == Statistic::Surprise {
+        let (Some(data), Some(cal_data)) = (&args.data, &args.calibration_data) else {
+            anyhow::bail!(oodtool::Error::Usage(
+                "--statistic surprise needs --data and --calibration-data (with `z_next`)".into()
+            ));
+        };
+        return Ok((surprise(data)?, surprise(cal_data)?));
+    }
+    let Some(dir) = &args.detector else {
+        anyhow::bail!(oodtool::Error::Usage(
+            "give --detector: its calibration scores are what the log's scores are ranked against"
+                .into()
+        ));
+    };
+    let score = |data: &std::path::Path| -> anyhow::Result<Vec<f32>> {
+        let table = score_file(
+            dir,
+            data,
+            None,
+            true,
+            &mut args.model.loader()?,
+            &plugins.registry(),
+            &Bars::new(),
+        )?;
+        Ok(table.scored.scores)
+    };
+    let scores = match (&args.data, &args.scores) {
+        (Some(data), None) => score(data)?,
+        (None, Some(path)) => log::read_scores(path)?,
+        _ => anyhow::bail!(oodtool::Error::Usage(
+            "give the log to watch: --data TRANSITIONS.npz or --scores FILE.csv".into()
+        )),
+    };
+    let meta = oodtool::detector::read_meta(dir)?;
+    let Some(cal) = meta.calibration()? else {
+        anyhow::bail!(oodtool::Error::Usage(format!(
+            "{} is not calibrated: the monitor ranks against its calibration scores",
+            dir.display()
+        )));
+    };
+    let reference = match &args.calibration_data {
+        Some(cal_data) => {
+            // Per episode, the calibration transitions' own order and ids
+            // are needed; their scores must be the detector's.
+            let cal_scores = score(cal_data)?;
+            same_calibration(cal_data, &cal_scores, cal.scores())?;
+            cal_scores
+        }
+        None => cal.scores().to_vec(),
+    };
+    Ok((scores, reference))
 }
 
 /// The `episode` ids of a transition file.
