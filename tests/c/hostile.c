@@ -141,6 +141,26 @@ int main(int argc, char **argv) {
     ood_filter(f, far, 8, u, 2, &uniform, 0.1, &d, control, 2, NULL, 0);
     holds("far from the data the planner falls back", d.reference_rejected && d.all_ood && d.needs_fallback);
 
+    /* The lookahead filter: horizon 1 is the one-step filter; bad
+       horizons and rollouts are refused. */
+    OodDecision one, ahead;
+    float scores_one[16], scores_ahead[16];
+    ood_filter(f, z, 8, u, 2, &uniform, 0.1, &one, control, 2, scores_one, 16);
+    expect("filter_ahead at horizon 1",
+           ood_filter_ahead(f, z, 8, u, 2, &uniform, 0.1, 1, OOD_ROLLOUT_HELD, &ahead, control, 2, scores_ahead, 16),
+           OOD_STATUS_OK, NULL);
+    holds("horizon 1 decides as the one-step filter",
+          ahead.chosen == one.chosen && ahead.best_candidate == one.best_candidate);
+    expect("horizon 0", ood_filter_ahead(f, z, 8, u, 2, &uniform, 0.1, 0, OOD_ROLLOUT_HELD, &ahead, control, 2, NULL, 0),
+           OOD_STATUS_USAGE, "1..=64");
+    expect("horizon 65", ood_filter_ahead(f, z, 8, u, 2, &uniform, 0.1, 65, OOD_ROLLOUT_HELD, &ahead, control, 2, NULL, 0),
+           OOD_STATUS_USAGE, "1..=64");
+    expect("an unknown rollout", ood_filter_ahead(f, z, 8, u, 2, &uniform, 0.1, 3, 7, &ahead, control, 2, NULL, 0),
+           OOD_STATUS_USAGE, "OodRollout");
+    expect("a least-OOD rollout", ood_filter_ahead(f, z, 8, u, 2, &uniform, 0.1, 3, OOD_ROLLOUT_LEAST_OOD, &ahead, control, 2,
+                                                  scores_ahead, 16),
+           OOD_STATUS_OK, NULL);
+
     /* Observations must have the declared shape. */
     OodObserver *o;
     ood_observer_new(f, &o);

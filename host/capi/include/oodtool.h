@@ -58,6 +58,25 @@ typedef enum OodDtype {
   OOD_DTYPE_UINT8 = 1,
 } OodDtype;
 
+// How an imagined rollout of `ood_filter_ahead` goes on after its first
+// control.
+typedef enum OodRollout {
+  // The first control is held for every step.
+  OOD_ROLLOUT_HELD = 0,
+  // Each later step takes the least-OOD candidate at the imagined state.
+  OOD_ROLLOUT_LEAST_OOD = 1,
+} OodRollout;
+
+// Which martingale a monitor bets with.
+typedef enum OodMartingale {
+  // The simple mixture of power martingales over eps in (0, 1].
+  OOD_MARTINGALE_MIXTURE = 0,
+  // The Simple Jumper, with `jump_rate`.
+  OOD_MARTINGALE_JUMPER = 1,
+  // The power martingale, with `eps`.
+  OOD_MARTINGALE_POWER = 2,
+} OodMartingale;
+
 // A bundle, a detector and its calibration, bound together
 // (`oodtool::filter::Filter`). Shareable across threads; a failure's
 // message is kept both per handle (`ood_filter_last_error`) and per
@@ -386,6 +405,29 @@ enum OodStatus ood_filter(const struct OodFilter *filter,
                           size_t control_len,
                           float *candidate_scores,
                           size_t scores_cap);
+
+// The filter over an imagined rollout of `horizon` steps (1 to 64; 1 is
+// `ood_filter`): a control is rejected when any transition of its rollout
+// is OOD, and each control's score is its rollout's largest. Arguments
+// and outputs as `ood_filter`; `rollout` is an `OodRollout`.
+//
+// # Safety
+//
+// As `ood_filter`.
+enum OodStatus ood_filter_ahead(const struct OodFilter *filter,
+                                const float *z,
+                                size_t z_len,
+                                const float *u_ref,
+                                size_t u_len,
+                                const struct OodCandidates *candidates_spec,
+                                double alpha_level,
+                                size_t horizon,
+                                uint32_t rollout,
+                                struct OodDecision *decision,
+                                float *control_out,
+                                size_t control_len,
+                                float *candidate_scores,
+                                size_t scores_cap);
 
 // The filter over `n_states` states at once: `z` [n_states, Dz], `u_ref`
 // [n_states, Du]; `decisions` gets n_states entries and `controls_out`

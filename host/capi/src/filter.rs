@@ -4,7 +4,8 @@ use std::ffi::c_char;
 use std::sync::{Arc, Mutex};
 
 use oodtool::filter::{
-    Candidates, Choice, Decision, Filter, FilterOptions, OutOfBounds, PluginSearch, Threads,
+    Candidates, Choice, Decision, Filter, FilterOptions, Lookahead, OutOfBounds, PluginSearch,
+    Rollout, Threads,
 };
 use oodtool::Alpha;
 
@@ -627,6 +628,85 @@ pub unsafe extern "C" fn ood_filter(
         let cands = unsafe { candidates(candidates_spec, du)? };
         let d = h.filter.filter(z, u_ref, &cands, alpha(alpha_level)?)?;
         // The decision first: it says how many candidate scores there are.
+        // SAFETY: the caller promises a writable `OodDecision` at a
+        // non-NULL `decision`.
+        unsafe { put(decision, OodDecision::from(&d), "decision")? };
+        // SAFETY: `control_len` writable floats at a non-NULL `control_out`.
+        unsafe { copy_out(&d.control, control_out, control_len, "control_out", false)? };
+        // SAFETY: `scores_cap` writable floats at a non-NULL
+        // `candidate_scores`.
+        unsafe {
+            copy_out(
+                &d.candidate_scores,
+                candidate_scores,
+                scores_cap,
+                "candidate_scores",
+                true,
+            )
+        }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { with_filter(filter, call) }
+}
+
+/// How an imagined rollout of `ood_filter_ahead` goes on after its first
+/// control.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OodRollout {
+    /// The first control is held for every step.
+    Held = 0,
+    /// Each later step takes the least-OOD candidate at the imagined state.
+    LeastOod = 1,
+}
+
+/// The filter over an imagined rollout of `horizon` steps (1 to 64; 1 is
+/// `ood_filter`): a control is rejected when any transition of its rollout
+/// is OOD, and each control's score is its rollout's largest. Arguments
+/// and outputs as `ood_filter`; `rollout` is an `OodRollout`.
+///
+/// # Safety
+///
+/// As `ood_filter`.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_ahead(
+    filter: *const OodFilter,
+    z: *const f32,
+    z_len: usize,
+    u_ref: *const f32,
+    u_len: usize,
+    candidates_spec: *const OodCandidates,
+    alpha_level: f64,
+    horizon: usize,
+    rollout: u32,
+    decision: *mut OodDecision,
+    control_out: *mut f32,
+    control_len: usize,
+    candidate_scores: *mut f32,
+    scores_cap: usize,
+) -> OodStatus {
+    let call = |h: &OodFilter| {
+        let du = h.filter.info().du;
+        let rollout = match rollout {
+            0 => Rollout::Held,
+            1 => Rollout::LeastOod,
+            other => {
+                return Err(Fail::new(
+                    OodStatus::Usage,
+                    format!("rollout {other} is not an OodRollout"),
+                ))
+            }
+        };
+        let lookahead = Lookahead::new(horizon, rollout)?;
+        // SAFETY: the caller promises `z_len` floats at a non-NULL `z`.
+        let z = unsafe { slice(z, z_len, "z")? };
+        // SAFETY: the caller promises `u_len` floats at a non-NULL `u_ref`.
+        let u_ref = unsafe { slice(u_ref, u_len, "u_ref")? };
+        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
+        let cands = unsafe { candidates(candidates_spec, du)? };
+        let d = h
+            .filter
+            .filter_ahead(z, u_ref, &cands, alpha(alpha_level)?, lookahead)?;
         // SAFETY: the caller promises a writable `OodDecision` at a
         // non-NULL `decision`.
         unsafe { put(decision, OodDecision::from(&d), "decision")? };

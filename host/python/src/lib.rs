@@ -600,6 +600,45 @@ impl Filter {
         out.into_iter().map(|d| Decision::new(py, d, du)).collect()
     }
 
+    /// The filter over an imagined rollout of `horizon` steps (1 to 64; 1
+    /// is `filter`): a control is rejected when any transition of its
+    /// rollout is OOD, and each control scores its rollout's largest score.
+    /// `rollout` is "held" (the first control held) or "least_ood" (each
+    /// later step the least-OOD candidate).
+    #[pyo3(signature = (z, u_ref, candidates, alpha, horizon, rollout = "held"))]
+    #[allow(clippy::too_many_arguments)]
+    fn filter_ahead(
+        &self,
+        py: Python<'_>,
+        z: &Bound<'_, PyAny>,
+        u_ref: &Bound<'_, PyAny>,
+        candidates: &Bound<'_, PyAny>,
+        alpha: f64,
+        horizon: usize,
+        rollout: &str,
+    ) -> PyResult<Decision> {
+        let info = self.inner.info();
+        let (z, _) = floats(py, z, "z", Want::Vector(info.dz))?;
+        let (u, _) = floats(py, u_ref, "u_ref", Want::Vector(info.du))?;
+        let spec = Spec::read(py, candidates, info.du)?;
+        let a = level(alpha)?;
+        let rollout = match rollout {
+            "held" => f::Rollout::Held,
+            "least_ood" => f::Rollout::LeastOod,
+            other => {
+                return Err(usage(format!(
+                    "rollout={other:?}: \"held\" or \"least_ood\""
+                )))
+            }
+        };
+        let lookahead = f::Lookahead::new(horizon, rollout).map_err(err)?;
+        let inner = Arc::clone(&self.inner);
+        let d = py
+            .allow_threads(move || inner.filter_ahead(&z, &u, &spec.get(), a, lookahead))
+            .map_err(err)?;
+        Decision::new(py, d, self.inner.info().du)
+    }
+
     /// Whether `z` lies in the avoid set at `alpha` (every candidate OOD):
     /// (in_avoid_set, best_candidate, best_score).
     fn in_avoid_set(

@@ -152,3 +152,22 @@ def test_the_example_planner_runs():
     out = subprocess.run([sys.executable, str(ROOT / "examples/python/planner.py")], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "steps" in out.stdout
+
+
+def test_the_lookahead_filter_is_the_one_step_filter_at_horizon_one(work, filt):
+    log = np.load(work / "log.npz")
+    cands = np.linspace(-0.9, 0.9, 12, dtype=np.float32).reshape(6, 2)
+    for i in (0, 5, 11):
+        z, u = log["z"][i], log["u"][i]
+        one = filt.filter(z, u, cands, 0.1)
+        ahead = filt.filter_ahead(z, u, cands, 0.1, 1)
+        assert (ahead.chosen, ahead.best_candidate) == (one.chosen, one.best_candidate)
+        close(ahead.candidate_scores, one.candidate_scores)
+        # A longer rollout's score is its worst transition: never below the first.
+        for rollout in ("held", "least_ood"):
+            longer = filt.filter_ahead(z, u, cands, 0.1, 4, rollout)
+            assert np.all(longer.candidate_scores >= one.candidate_scores * (1 - 1e-5))
+    with pytest.raises(oodtool.UsageError, match="1..=64"):
+        filt.filter_ahead(log["z"][0], log["u"][0], cands, 0.1, 0)
+    with pytest.raises(oodtool.UsageError, match="rollout"):
+        filt.filter_ahead(log["z"][0], log["u"][0], cands, 0.1, 2, "greedy")
