@@ -93,6 +93,19 @@ int main(int argc, char **argv) {
     expect("an unknown candidate kind", ood_filter(f, z, 8, u, 2, &bad_kind, 0.1, &d, control, 2, NULL, 0),
            OOD_STATUS_USAGE, "OodCandidateKind");
 
+    /* A grid over the bounds: k^Du controls, both bounds included; past
+       the cap refused. */
+    OodCandidates grid = {OOD_CANDIDATE_KIND_GRID, NULL, 0, 0, 3, 0};
+    expect("a 3-point grid", ood_filter_candidate_count(f, &grid, &k), OOD_STATUS_OK, NULL);
+    holds("a 3-point grid on Du = 2 holds 9 controls", k == 9);
+    float grid_controls[9 * 2];
+    expect("scoring the grid", ood_score_controls(f, z, 8, &grid, 0.1, scores, NULL, NULL, grid_controls, 9, &k),
+           OOD_STATUS_OK, NULL);
+    holds("the grid's corners are the bounds", grid_controls[0] == -1.0f && grid_controls[1] == -1.0f &&
+                                                   grid_controls[16] == 1.0f && grid_controls[17] == 1.0f);
+    OodCandidates big_grid = {OOD_CANDIDATE_KIND_GRID, NULL, 0, 0, 1000, 0};
+    expect("a grid past the cap", ood_filter_candidate_count(f, &big_grid, &k), OOD_STATUS_USAGE, "65536");
+
     /* Lengths that do not fit the bundle. */
     expect("z of the wrong length", ood_filter(f, z, 5, u, 2, &uniform, 0.1, &d, control, 2, NULL, 0),
            OOD_STATUS_USAGE, "z holds 5 values");

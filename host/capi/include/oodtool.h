@@ -50,6 +50,9 @@ typedef enum OodCandidateKind {
   OOD_CANDIDATE_KIND_UNIFORM = 1,
   // The bundle's declared discrete control set.
   OOD_CANDIDATE_KIND_DISCRETE = 2,
+  // `k` evenly spaced values per control dimension over the bounds,
+  // both bounds included (k^Du controls).
+  OOD_CANDIDATE_KIND_GRID = 3,
 } OodCandidateKind;
 
 // The element type of an observation array.

@@ -389,6 +389,9 @@ pub enum OodCandidateKind {
     Uniform = 1,
     /// The bundle's declared discrete control set.
     Discrete = 2,
+    /// `k` evenly spaced values per control dimension over the bounds,
+    /// both bounds included (k^Du controls).
+    Grid = 3,
 }
 
 /// A candidate specification; `kind` is an `OodCandidateKind`. For an
@@ -425,6 +428,7 @@ unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidate
     const EXPLICIT: u32 = OodCandidateKind::Explicit as u32;
     const UNIFORM: u32 = OodCandidateKind::Uniform as u32;
     const DISCRETE: u32 = OodCandidateKind::Discrete as u32;
+    const GRID: u32 = OodCandidateKind::Grid as u32;
     Ok(match c.kind {
         EXPLICIT => {
             if c.control_dim != du {
@@ -449,6 +453,7 @@ unsafe fn candidates<'a>(c: *const OodCandidates, du: usize) -> Result<Candidate
             seed: c.seed,
         },
         DISCRETE => Candidates::Discrete,
+        GRID => Candidates::Grid { per_dim: c.k },
         other => {
             return Err(Fail::new(
                 OodStatus::Usage,

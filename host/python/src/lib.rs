@@ -149,6 +149,33 @@ impl Uniform {
     }
 }
 
+/// The grid of `per_dim` evenly spaced values per control dimension over
+/// the bundle's bounds, both bounds included (per_dim^Du controls).
+#[pyclass(frozen, module = "oodtool")]
+#[derive(Clone)]
+struct Grid {
+    #[pyo3(get)]
+    per_dim: usize,
+}
+
+#[pymethods]
+impl Grid {
+    #[new]
+    fn new(per_dim: usize) -> PyResult<Self> {
+        if per_dim == 0 || per_dim > f::MAX_CANDIDATES {
+            return Err(usage(format!(
+                "Grid(per_dim={per_dim}): between 1 and {} values a dimension",
+                f::MAX_CANDIDATES
+            )));
+        }
+        Ok(Grid { per_dim })
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Grid(per_dim={})", self.per_dim)
+    }
+}
+
 /// The bundle's declared discrete control set.
 #[pyclass(frozen, module = "oodtool")]
 #[derive(Clone)]
@@ -169,6 +196,7 @@ impl Discrete {
 enum Spec {
     Explicit(Vec<f32>),
     Uniform { k: usize, seed: u64 },
+    Grid(usize),
     Discrete,
 }
 
@@ -184,6 +212,9 @@ impl Spec {
         if value.downcast::<Discrete>().is_ok() {
             return Ok(Spec::Discrete);
         }
+        if let Ok(g) = value.downcast::<Grid>() {
+            return Ok(Spec::Grid(g.get().per_dim));
+        }
         floats(py, value, "candidates", Want::Rows(du)).map(|(v, _)| Spec::Explicit(v))
     }
 
@@ -191,6 +222,7 @@ impl Spec {
         match self {
             Spec::Explicit(v) => Candidates::Explicit(v),
             Spec::Uniform { k, seed } => Candidates::Uniform { k: *k, seed: *seed },
+            Spec::Grid(per_dim) => Candidates::Grid { per_dim: *per_dim },
             Spec::Discrete => Candidates::Discrete,
         }
     }
@@ -783,6 +815,7 @@ fn _oodtool(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Decision>()?;
     m.add_class::<Uniform>()?;
     m.add_class::<Discrete>()?;
+    m.add_class::<Grid>()?;
     m.add_class::<monitor::Monitor>()?;
     m.add_function(wrap_pyfunction!(use_onnxruntime, m)?)?;
     m.add_function(wrap_pyfunction!(use_package_plugins, m)?)?;

@@ -179,3 +179,14 @@ def test_fit_checks_z_pred_against_the_dynamics_and_takes_the_option_its_message
         oodtool.Filter.fit(BUNDLE, "knn", (train[0], train[1][:, :1], train[2]), cal, [0.1])
     with pytest.raises(oodtool.UsageError, match="one of each per transition"):
         oodtool.Filter.fit(BUNDLE, "knn", (train[0], train[1][:-1], train[2]), cal, [0.1])
+
+
+def test_a_grid_over_the_bounds_is_a_candidate_set(filt, state):
+    z, _ = state
+    s = filt.score_controls(z, oodtool.Grid(3), 0.1)
+    assert s["controls"].shape == (9, 2)
+    assert s["controls"][0].tolist() == [-1.0, -1.0] and s["controls"][-1].tolist() == [1.0, 1.0]
+    with pytest.raises(oodtool.UsageError, match="65536"):
+        filt.filter(z, U, oodtool.Grid(1000), 0.1)
+    with pytest.raises(oodtool.UsageError, match="between 1 and"):
+        oodtool.Grid(0)

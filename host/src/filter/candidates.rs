@@ -1,5 +1,6 @@
 //! Candidate controls: an explicit set, seeded uniform samples within the
-//! bundle's bounds, or the bundle's declared discrete set.
+//! bundle's bounds, a grid over the bounds, or the bundle's declared
+//! discrete set.
 
 use std::borrow::Cow;
 
@@ -25,6 +26,11 @@ pub enum Candidates<'a> {
     Uniform { k: usize, seed: u64 },
     /// Every control of the manifest's `control.discrete` set, in order.
     Discrete,
+    /// The grid of `per_dim` evenly spaced values per control dimension,
+    /// both bounds included (`per_dim` 1: the midpoint), per_dim^Du
+    /// controls in row-major order. An escape that needs the full rate sits
+    /// on a bound, which uniform samples almost never hold.
+    Grid { per_dim: usize },
 }
 
 /// SplitMix64's finalizer: nearby (seed, index) pairs give unrelated streams.
@@ -61,6 +67,50 @@ fn check_count(k: usize) -> Result<usize> {
     Ok(k)
 }
 
+/// `per_dim` values per dimension over `[low, high]`, both included;
+/// per_dim^Du controls, the last dimension varying fastest.
+pub fn grid(control: &Control, per_dim: usize) -> Vec<f32> {
+    let du = control.dim;
+    let axis = |d: usize, j: usize| {
+        let (lo, hi) = (control.low[d], control.high[d]);
+        if per_dim == 1 {
+            0.5 * (lo + hi)
+        } else {
+            lo + (hi - lo) * j as f32 / (per_dim - 1) as f32
+        }
+    };
+    let count = per_dim.pow(du as u32);
+    let mut out = Vec::with_capacity(count * du);
+    for i in 0..count {
+        let mut rest = i;
+        let mut u = vec![0.0f32; du];
+        for d in (0..du).rev() {
+            u[d] = axis(d, rest % per_dim);
+            rest /= per_dim;
+        }
+        out.extend(u);
+    }
+    out
+}
+
+fn grid_count(per_dim: usize, du: usize) -> Result<usize> {
+    if per_dim == 0 {
+        return Err(Error::Usage(
+            "a candidate grid needs at least one value per dimension".into(),
+        ));
+    }
+    let count = u32::try_from(du)
+        .ok()
+        .and_then(|d| per_dim.checked_pow(d))
+        .filter(|&c| c <= MAX_CANDIDATES)
+        .ok_or_else(|| {
+            Error::Usage(format!(
+                "a grid of {per_dim} values in each of {du} dimensions holds more than {MAX_CANDIDATES} candidate controls"
+            ))
+        })?;
+    Ok(count)
+}
+
 impl Candidates<'_> {
     /// The candidate controls for state `index`, row-major [K, Du].
     pub(crate) fn controls(&self, control: &Control, index: usize) -> Result<Cow<'_, [f32]>> {
@@ -85,6 +135,15 @@ impl Candidates<'_> {
                 check_count(k)?;
                 Ok(Cow::Owned(uniform(control, k, seed, index)))
             }
+            Candidates::Grid { per_dim } => {
+                if control.discrete.is_some() {
+                    return Err(Error::Usage(
+                        "the bundle declares a discrete control space: use Candidates::Discrete, not a grid".into(),
+                    ));
+                }
+                grid_count(per_dim, du)?;
+                Ok(Cow::Owned(grid(control, per_dim)))
+            }
             Candidates::Discrete => control.discrete_flat().map(Cow::Owned).ok_or_else(|| {
                 Error::Usage(
                     "the bundle declares no discrete control set (`control.discrete` in bundle.json)"
@@ -106,6 +165,7 @@ impl Candidates<'_> {
                 }
                 check_count(k)
             }
+            Candidates::Grid { per_dim } => grid_count(per_dim, control.dim),
             _ => Ok(self.controls(control, 0)?.len() / control.dim),
         }
     }
@@ -152,6 +212,28 @@ mod tests {
             4
         );
         assert!(Candidates::Discrete.controls(&c, 0).is_err());
+    }
+
+    #[test]
+    fn a_grid_holds_both_bounds_and_is_capped() {
+        let c = control();
+        let g = Candidates::Grid { per_dim: 3 }.controls(&c, 0).unwrap();
+        assert_eq!(
+            g.as_ref(),
+            &[
+                -1.0, 0.0, -1.0, 2.5, -1.0, 5.0, 0.0, 0.0, 0.0, 2.5, 0.0, 5.0, 1.0, 0.0, 1.0, 2.5,
+                1.0, 5.0
+            ]
+        );
+        assert_eq!(grid(&c, 1), vec![0.0, 2.5]);
+        assert_eq!(Candidates::Grid { per_dim: 256 }.count(&c).unwrap(), 65536);
+        assert!(Candidates::Grid { per_dim: 257 }.count(&c).is_err());
+        assert!(Candidates::Grid { per_dim: 0 }.controls(&c, 0).is_err());
+        assert!(Candidates::Grid {
+            per_dim: usize::MAX
+        }
+        .count(&c)
+        .is_err());
     }
 
     #[test]

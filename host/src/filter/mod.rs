@@ -41,7 +41,7 @@ use crate::world_model::manifest::Control;
 use crate::world_model::{Bundle, BundleOptions};
 use crate::{Error, Result};
 
-pub use candidates::{stream_seed, uniform, Candidates, MAX_CANDIDATES};
+pub use candidates::{grid, stream_seed, uniform, Candidates, MAX_CANDIDATES};
 pub use lookahead::{Lookahead, Rollout, MAX_HORIZON, MAX_STEP_ROWS};
 pub use memory::{transitions, FitSpec};
 pub use observer::Observer;

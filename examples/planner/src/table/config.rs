@@ -137,14 +137,7 @@ impl FilterConfig {
                 c.extend([lo, hi]);
                 c
             }
-            CandidateSet::Grid => {
-                if self.k == 1 {
-                    return vec![0.5 * (lo + hi)];
-                }
-                (0..self.k)
-                    .map(|i| lo + (hi - lo) * i as f32 / (self.k - 1) as f32)
-                    .collect()
-            }
+            CandidateSet::Grid => oodtool::filter::grid(control, self.k),
             CandidateSet::Gauss(sigma) => {
                 let mut rng = StdRng::seed_from_u64(oodtool::filter::stream_seed(seed, 0));
                 let n = Normal::new(0.0f32, sigma).expect("sigma checked positive");
@@ -159,6 +152,7 @@ impl FilterConfig {
     pub fn library_candidates<'a>(&self, explicit: &'a [f32], seed: u64) -> Candidates<'a> {
         match self.set {
             CandidateSet::Uniform => Candidates::Uniform { k: self.k, seed },
+            CandidateSet::Grid => Candidates::Grid { per_dim: self.k },
             _ => Candidates::Explicit(explicit),
         }
     }

@@ -12,7 +12,7 @@ MAX_CANDIDATES: int
 ArrayLike = npt.ArrayLike
 PathArg = Union[str, PathLike[str]]
 Transitions = Union[tuple[ArrayLike, ArrayLike, ArrayLike], Mapping[str, ArrayLike]]
-CandidateSpec = Union["Uniform", "Discrete", ArrayLike]
+CandidateSpec = Union["Uniform", "Grid", "Discrete", ArrayLike]
 
 class OodError(Exception):
     """A failure inside oodtool, ONNX Runtime or a plugin."""
@@ -29,6 +29,12 @@ class Uniform:
     k: int
     seed: int
     def __init__(self, k: int, seed: int = 0) -> None: ...
+
+class Grid:
+    """`per_dim` values per control dimension over the bounds, both included (per_dim^Du controls)."""
+
+    per_dim: int
+    def __init__(self, per_dim: int) -> None: ...
 
 class Discrete:
     """The bundle's declared discrete control set."""
