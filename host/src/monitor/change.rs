@@ -20,7 +20,7 @@ use super::martingale::log_mixture_calibrator;
 pub struct ChangeStatistics {
     /// ln g_t.
     pub log_cusum: f64,
-    /// ln R_t (-inf before the first step).
+    /// ln R_t (f64::MIN, standing for -inf, before the first step).
     pub log_shiryaev_roberts: f64,
 }
 
@@ -28,7 +28,9 @@ impl ChangeStatistics {
     pub fn new() -> ChangeStatistics {
         ChangeStatistics {
             log_cusum: 0.0,
-            log_shiryaev_roberts: f64::NEG_INFINITY,
+            // R_0 = 0; the most negative finite log rather than -inf, so
+            // that a state saved before the first step is valid JSON.
+            log_shiryaev_roberts: f64::MIN,
         }
     }
 

@@ -145,8 +145,25 @@ pub struct MonitorState {
     pub cusum_alarm_at: Option<u64>,
     pub shiryaev_roberts_alarm_at: Option<u64>,
     pub aci: Option<Aci>,
-    /// The scores seen since the calibration (online reference only).
+    /// The scores seen since the calibration (online reference only);
+    /// +inf (an unscorable transition) is written as null.
+    #[serde(with = "infinite_as_null")]
     pub seen: Vec<f32>,
+}
+
+/// JSON has no infinity: a score of +inf goes out as null and comes back.
+mod infinite_as_null {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        let out: Vec<Option<f32>> = v.iter().map(|x| x.is_finite().then_some(*x)).collect();
+        out.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        let v: Vec<Option<f32>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|x| x.unwrap_or(f32::INFINITY)).collect())
+    }
 }
 
 pub const STATE_FORMAT: &str = "oodtool-monitor-1";
@@ -424,6 +441,22 @@ mod tests {
         let other: Vec<f32> = cal().iter().map(|s| s + 1.0).collect();
         let e = Monitor::restore(&other, first.state()).unwrap_err();
         assert!(e.to_string().contains("other calibration scores"), "{e}");
+    }
+
+    #[test]
+    fn a_fresh_state_and_one_with_unscorable_steps_read_back() {
+        let fresh = Monitor::new(&cal(), MonitorConfig::default()).unwrap();
+        let back = MonitorState::from_json(&fresh.state().to_json()).unwrap();
+        assert_eq!(back, fresh.state());
+        let mut m = Monitor::new(&cal(), MonitorConfig::default()).unwrap();
+        m.update_score(f32::NAN);
+        m.update_score(0.3);
+        let state = m.state();
+        assert_eq!(state.seen[0], f32::INFINITY);
+        let back = MonitorState::from_json(&state.to_json()).unwrap();
+        assert_eq!(back, state);
+        let mut again = Monitor::restore(&cal(), back).unwrap();
+        assert_eq!(again.update_score(0.7), m.update_score(0.7));
     }
 
     #[test]
