@@ -23,6 +23,13 @@ use super::{progress::Bars, CheckFailed, PluginArgs};
 /// p-values are reported beside it: they react faster but carry no such
 /// guarantee (only a mean time to a false alarm of about their threshold).
 ///
+/// On a robot, bet once an episode (--per-episode max --calibration-data
+/// CAL.npz): steps within an episode are correlated, and a step-by-step
+/// martingale alarms on an unchanged world (it did on 7 of 8 unchanged
+/// Dubins streams). --statistic surprise watches the world model's
+/// prediction error instead of the detector's score, which also sees
+/// changes of the dynamics.
+///
 /// The log is transitions (--data, .npz as for `score`, scored with
 /// --detector) or a scores file (--scores: the .csv or .jsonl of `oodtool
 /// score`, or of `oodtool filter`, whose reference control is the logged,
