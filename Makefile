@@ -97,7 +97,7 @@ test: build fixtures $(PYENV)/bin/python
 	@$(MAKE) --no-print-directory relocated
 
 # The Python package as host/python/README.md installs it: one wheel
-# (maturin builds the extension in release: about 3.5 minutes the first
+# (maturin builds the extension in release: 1.5 to 4 minutes the first
 # time, a few seconds after), carrying the built-in plugins of the
 # PLUGIN_PROFILE build inside the package, installed into a fresh venv, then
 # its tests and the example planner.
@@ -110,7 +110,7 @@ python-wheel: build
 	rm -rf $(PYPLUGINS) $(WHEELS) && mkdir -p $(PYPLUGINS)
 	for p in $(PLUGINS); do install -m 755 target/$(PLUGIN_PROFILE)/liboodtool_$$p.so $(PYPLUGINS)/; done
 	@test -x $(PYPKG)/bin/pip || python3 -m venv $(PYPKG)
-	@echo "building the oodtool wheel (the extension in release: about 3.5 minutes the first time)"
+	@echo "building the oodtool wheel (the extension in release: 1.5 to 4 minutes the first time)"
 	@start=$$(date +%s); $(PYPKG)/bin/pip wheel --quiet --no-deps ./host/python -w $(WHEELS) && \
 	  echo "wheel built in $$(( $$(date +%s) - start )) s: $$(ls $(WHEELS))"
 

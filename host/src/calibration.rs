@@ -160,6 +160,21 @@ impl Threshold {
         }
     }
 
+    /// The refusal of a threshold that is +inf (rank k above the n
+    /// calibration scores: the detector would reject nothing at this
+    /// alpha). `option` names the setting that accepts it (a field name;
+    /// the CLI prints it as its flag).
+    pub fn infinite_error(&self, option: &str) -> Error {
+        Error::Usage(format!(
+            "at alpha {} the threshold is +inf: rank k = {} exceeds the n = {} calibration scores, so nothing would ever be rejected; \
+             calibrate on at least {} transitions, or pass {option} to accept a detector that cannot reject at this alpha",
+            self.alpha,
+            self.k,
+            self.n,
+            self.min_calibration()
+        ))
+    }
+
     /// A transition is OOD when its score exceeds tau, or when it could not
     /// be scored (a NaN compares as OOD).
     pub fn is_ood(&self, score: f32) -> bool {

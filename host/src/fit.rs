@@ -192,20 +192,6 @@ fn check_sampled(set: &crate::TransitionSet) -> Result<()> {
     Ok(())
 }
 
-/// The threshold at an alpha whose rank k exceeds the n calibration
-/// scores is +inf: that detector rejects nothing there. `option` names the
-/// setting that accepts it (a field name; the CLI prints it as its flag).
-pub fn infinite_threshold_error(t: &Threshold, option: &str) -> Error {
-    Error::Usage(format!(
-        "at alpha {} the threshold is +inf: rank k = {} exceeds the n = {} calibration scores, so nothing would ever be rejected; \
-         calibrate on at least {} transitions, or pass {option} to accept a detector that cannot reject at this alpha",
-        t.alpha,
-        t.k,
-        t.n,
-        t.min_calibration()
-    ))
-}
-
 /// Calibrates the detector in `dir` on `data`. Refused, with nothing
 /// written: the training file or data sharing rows with it, data encoded by
 /// another world model than the detector's, several sampled successors per
@@ -269,7 +255,7 @@ pub fn calibrate(
         .iter()
         .find(|t| t.is_infinite() && !options.allow_infinite_threshold)
     {
-        return Err(infinite_threshold_error(t, "`allow_infinite_threshold`"));
+        return Err(t.infinite_error("`allow_infinite_threshold`"));
     }
     let replaced = det.meta.calibration.is_some();
     det.meta.calibration = Some(CalibrationRecord::new(

@@ -35,6 +35,7 @@ pub mod perturb;
 pub mod progress;
 pub mod rowhash;
 pub mod scoring;
+pub mod seeds;
 pub mod source;
 pub mod split;
 pub mod synthetic;

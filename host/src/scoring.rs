@@ -174,10 +174,7 @@ pub fn score_file(
     det.meta.check_calibration(dir)?;
     let threshold = det.threshold(alpha)?;
     if let Some(t) = threshold.filter(|t| t.is_infinite() && !allow_infinite_threshold) {
-        return Err(crate::fit::infinite_threshold_error(
-            &t,
-            "`allow_infinite_threshold`",
-        ));
+        return Err(t.infinite_error("`allow_infinite_threshold`"));
     }
     if alpha.is_some() && threshold.is_none() {
         return Err(crate::Error::Usage(format!(

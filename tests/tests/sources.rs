@@ -4,7 +4,8 @@
 //!   on its line or just above it;
 //! - no string literal of the library (`host/src`) names a command-line
 //!   flag: the library names the field a caller set, and the CLI prints it
-//!   as its flag (`host/cli/src/flags.rs`).
+//!   as its flag (`host/cli/src/flags.rs`);
+//! - no two modules of the library import each other in a circle.
 
 use std::path::{Path, PathBuf};
 
@@ -315,6 +316,149 @@ fn no_library_string_names_a_command_line_flag() {
         found.is_empty(),
         "library strings that name a CLI flag (name the field; host/cli/src/flags.rs maps it to the flag):\n  {}",
         found.join("\n  ")
+    );
+}
+
+/// The module path of a file under host/src: `fit`, `filter::verbs`,
+/// `world_model::encode` (a `mod.rs` is its folder's module).
+fn module_of(src: &Path, file: &Path) -> Vec<String> {
+    let rel = file.strip_prefix(src).unwrap().with_extension("");
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    if matches!(parts.last().map(String::as_str), Some("mod" | "lib")) {
+        parts.pop();
+    }
+    parts
+}
+
+/// The unit a circle is looked for between: a top-level module, or a
+/// module of `world_model` (which holds several unrelated analyses).
+fn unit_of(path: &[String]) -> Vec<String> {
+    let depth = if path.first().map(String::as_str) == Some("world_model") {
+        2
+    } else {
+        1
+    };
+    path.iter().take(depth).cloned().collect()
+}
+
+/// The module paths `code` names through `crate::a::b` or `super::a`
+/// (braced lists included), resolved from module `me` (`is_mod_rs`: the
+/// file is its module's `mod.rs`, whose `super` is one level higher).
+fn references(code: &str, me: &[String], is_mod_rs: bool) -> Vec<Vec<String>> {
+    let mut out = Vec::new();
+    let bytes = code.as_bytes();
+    for (prefix, base) in [
+        ("crate::", Vec::new()),
+        ("super::", {
+            let mut b = me.to_vec();
+            if !is_mod_rs || !b.is_empty() {
+                b.pop();
+            }
+            b
+        }),
+    ] {
+        let mut from = 0;
+        while let Some(p) = code[from..].find(prefix) {
+            let at = from + p;
+            from = at + prefix.len();
+            if at > 0 && is_ident(bytes[at - 1]) {
+                continue;
+            }
+            let rest = &code[at + prefix.len()..];
+            let names: Vec<&str> = if let Some(list) = rest.strip_prefix('{') {
+                let end = list.find('}').unwrap_or(0);
+                list[..end]
+                    .split(',')
+                    .map(|n| n.trim().split("::").next().unwrap_or("").trim())
+                    .collect()
+            } else {
+                let n = rest.bytes().take_while(|&b| is_ident(b)).count();
+                vec![&rest[..n]]
+            };
+            for name in names.into_iter().filter(|n| !n.is_empty() && *n != "self") {
+                let mut path = base.clone();
+                path.push(name.to_owned());
+                if prefix == "crate::" {
+                    // The second level matters inside world_model.
+                    let n = rest
+                        .bytes()
+                        .take_while(|&b| is_ident(b) || b == b':')
+                        .count();
+                    path = rest[..n]
+                        .split("::")
+                        .filter(|s| !s.is_empty())
+                        .map(str::to_owned)
+                        .collect();
+                }
+                out.push(path);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_two_modules_of_the_library_import_each_other_in_a_circle() {
+    use std::collections::{BTreeMap, BTreeSet};
+    let src = workspace_root().join("host/src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let modules: BTreeSet<Vec<String>> = files.iter().map(|f| module_of(&src, f)).collect();
+    let units: BTreeSet<Vec<String>> = modules
+        .iter()
+        .filter(|m| !m.is_empty())
+        .map(|m| unit_of(m))
+        .collect();
+    let mut edges: BTreeMap<Vec<String>, BTreeSet<Vec<String>>> = BTreeMap::new();
+    for f in &files {
+        let me = module_of(&src, f);
+        if me.is_empty() {
+            continue;
+        }
+        let lexed = lex(&std::fs::read_to_string(f).unwrap());
+        let mut code = lexed.code.clone();
+        for (a, b) in test_modules(&lexed.code) {
+            code.replace_range(a..b, &" ".repeat(b - a));
+        }
+        let is_mod_rs = f.file_name().is_some_and(|n| n == "mod.rs");
+        let from = unit_of(&me);
+        for r in references(&code, &me, is_mod_rs) {
+            let to = unit_of(&r);
+            let nested = to.starts_with(&from) || from.starts_with(&to);
+            if !nested && units.contains(&to) {
+                edges.entry(from.clone()).or_default().insert(to);
+            }
+        }
+    }
+    // A circle is a pair of units each reachable from the other.
+    let reach = |a: &Vec<String>| {
+        let mut seen = BTreeSet::new();
+        let mut todo = vec![a.clone()];
+        while let Some(x) = todo.pop() {
+            for y in edges.get(&x).into_iter().flatten() {
+                if seen.insert(y.clone()) {
+                    todo.push(y.clone());
+                }
+            }
+        }
+        seen
+    };
+    let mut circles = Vec::new();
+    for a in &units {
+        for b in reach(a) {
+            if a < &b && reach(&b).contains(a) {
+                circles.push(format!("{} <-> {}", a.join("::"), b.join("::")));
+            }
+        }
+    }
+    assert!(edges.len() > 5, "the import graph was read: {edges:?}");
+    assert!(
+        circles.is_empty(),
+        "modules that import each other in a circle:\n{}",
+        circles.join("\n")
     );
 }
 

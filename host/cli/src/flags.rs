@@ -47,7 +47,7 @@ const FLAGS: &[(&str, &str)] = &[
         "give at least one --alpha",
     ),
     ("(split by episode)", "(`oodtool split --by episode`)"),
-    // fit.rs and scoring.rs, through infinite_threshold_error
+    // fit.rs and scoring.rs, through Threshold::infinite_error
     ("`allow_infinite_threshold`", "--allow-infinite-threshold"),
     // scoring.rs and eval.rs
     (

@@ -6,6 +6,7 @@ use std::borrow::Cow;
 
 use rand::{rngs::StdRng, Rng, SeedableRng};
 
+pub use crate::seeds::stream_seed;
 use crate::world_model::manifest::Control;
 use crate::{Error, Result};
 
@@ -31,19 +32,6 @@ pub enum Candidates<'a> {
     /// controls in row-major order. An escape that needs the full rate sits
     /// on a bound, which uniform samples almost never hold.
     Grid { per_dim: usize },
-}
-
-/// SplitMix64's finalizer: nearby (seed, index) pairs give unrelated streams.
-fn mix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
-}
-
-/// The seed of state `index`'s candidates in a call seeded with `seed`.
-pub fn stream_seed(seed: u64, index: usize) -> u64 {
-    mix(seed ^ mix(index as u64))
 }
 
 /// K controls uniform in `[low, high)`, row-major [K, Du].

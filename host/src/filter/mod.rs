@@ -209,10 +209,7 @@ impl Filter {
             .iter()
             .find(|t| t.is_infinite() && !options.allow_infinite_threshold)
         {
-            return Err(crate::fit::infinite_threshold_error(
-                t,
-                "allow_infinite_threshold",
-            ));
+            return Err(t.infinite_error("allow_infinite_threshold"));
         }
         notes.extend(warm::warm_up(
             &mut bundle,

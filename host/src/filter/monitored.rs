@@ -1,9 +1,29 @@
 //! A monitor over a filter's own calibration scores (see
 //! [`crate::monitor`]): feed it each step's decision.
 
-use super::Filter;
-use crate::monitor::{Monitor, MonitorConfig, MonitorState};
+use super::{Choice, Decision, Filter};
+use crate::monitor::{Monitor, MonitorConfig, MonitorState, MonitorUpdate};
 use crate::Result;
+
+impl Decision {
+    /// The score of the transition this decision executes: the
+    /// reference's when it was kept, else the chosen candidate's.
+    pub fn executed_score(&self) -> f32 {
+        match self.choice {
+            Choice::Reference => self.reference_score,
+            Choice::Candidate(i) => self.candidate_scores[i],
+        }
+    }
+}
+
+// The monitor knows nothing of the filter; feeding it a decision is the
+// filter's side of the bargain.
+impl Monitor {
+    /// One step from the filter's decision: its executed transition.
+    pub fn update_decision(&mut self, d: &Decision) -> MonitorUpdate {
+        self.update_score(d.executed_score())
+    }
+}
 
 impl Filter {
     /// The calibration scores behind the thresholds, ascending.

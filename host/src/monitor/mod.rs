@@ -26,7 +26,7 @@ pub mod surprise;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::filter::{stream_seed, Choice, Decision};
+use crate::seeds::stream_seed;
 use crate::{Error, Result};
 pub use aci::Aci;
 pub use change::ChangeStatistics;
@@ -281,12 +281,6 @@ impl Monitor {
         Ok(self.step(p, None))
     }
 
-    /// One step from the filter's decision: the executed transition is the
-    /// reference when it was kept, else the chosen candidate.
-    pub fn update_decision(&mut self, d: &Decision) -> MonitorUpdate {
-        self.update_score(executed_score(d))
-    }
-
     fn step(&mut self, p: f64, aci_error: Option<bool>) -> MonitorUpdate {
         self.t += 1;
         let t = self.t;
@@ -390,14 +384,6 @@ impl Monitor {
         m.aci = state.aci;
         m.seen = state.seen;
         Ok(m)
-    }
-}
-
-/// The score of the transition a decision executes.
-pub fn executed_score(d: &Decision) -> f32 {
-    match d.choice {
-        Choice::Reference => d.reference_score,
-        Choice::Candidate(i) => d.candidate_scores[i],
     }
 }
 

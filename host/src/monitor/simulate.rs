@@ -13,7 +13,7 @@ use rand_distr::StandardNormal;
 use serde::Serialize;
 
 use super::{Monitor, MonitorConfig};
-use crate::filter::stream_seed;
+use crate::seeds::stream_seed;
 use crate::{Error, Result};
 
 /// Caps on a simulation: at most this many streams, steps a stream,

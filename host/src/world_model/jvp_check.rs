@@ -25,8 +25,8 @@
 
 use serde::Serialize;
 
+use super::finite_difference::{finite_difference, Differences};
 use super::manifest::PartKind;
-use super::sensitivity::{finite_difference, Differences};
 use super::Bundle;
 use crate::progress::Report;
 use crate::{Error, Result, TransitionSet};

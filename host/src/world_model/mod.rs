@@ -3,6 +3,8 @@
 
 pub mod bundle;
 pub mod encode;
+mod encoded;
+mod finite_difference;
 pub mod jvp_check;
 pub mod manifest;
 pub mod runtime;

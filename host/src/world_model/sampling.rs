@@ -5,7 +5,7 @@
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
-use super::encode::{Encoded, BATCH};
+use super::encoded::{Encoded, BATCH};
 use super::manifest::Prior;
 use super::Bundle;
 use crate::{Error, Result};
