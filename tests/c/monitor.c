@@ -104,6 +104,35 @@ int main(int argc, char **argv) {
     holds("an empty reference", ood_monitor_new_with_reference(reference, 0, NULL, &none) == OOD_STATUS_USAGE);
     ood_monitor_free(episodes);
 
+    /* A filter that owns a monitor: every decision carries its update. */
+    OodMonitorConfig owned = ood_monitor_config_default();
+    OodOpenOptions with_monitor = options;
+    with_monitor.monitor = &owned;
+    OodFilter *g;
+    holds("opening a filter with a monitor",
+          ood_filter_open(argv[1], argv[2], &with_monitor, &g, error, sizeof error) == OOD_STATUS_OK);
+    uint64_t owned_alarm = 0;
+    for (int t = 0; t < 40; t++) {
+        ood_filter(g, far, 8, u, 2, &cands, 0.1, &d, control, 2, NULL, 0);
+        if (d.has_monitor && d.monitor.alarm && !owned_alarm) owned_alarm = d.monitor.alarm_at;
+    }
+    holds("the decisions carry the monitor's alarm", owned_alarm > 0 && d.monitor.t == 40);
+    size_t owned_len = 0;
+    holds("sizing the filter's monitor state", ood_filter_monitor_save(g, NULL, 0, &owned_len) == OOD_STATUS_BUFFER_TOO_SMALL);
+    char *owned_state = malloc(owned_len + 1);
+    holds("saving it", ood_filter_monitor_save(g, owned_state, owned_len + 1, &owned_len) == OOD_STATUS_OK);
+    holds("resetting it", ood_filter_monitor_reset(g) == OOD_STATUS_OK);
+    ood_filter(g, far, 8, u, 2, &cands, 0.1, &d, control, 2, NULL, 0);
+    holds("after the reset the count starts over", d.monitor.t == 1);
+    holds("restoring it", ood_filter_monitor_restore(g, owned_state, owned_len) == OOD_STATUS_OK);
+    ood_filter(g, far, 8, u, 2, &cands, 0.1, &d, control, 2, NULL, 0);
+    holds("after the restore the count goes on", d.monitor.t == 41);
+    ood_filter(f, far, 8, u, 2, &cands, 0.1, &d, control, 2, NULL, 0);
+    holds("a filter without a monitor says so", !d.has_monitor &&
+                                                    ood_filter_monitor_save(f, NULL, 0, &owned_len) == OOD_STATUS_USAGE);
+    free(owned_state);
+    ood_filter_free(g);
+
     free(saved);
     ood_monitor_free(m);
     ood_monitor_free(again);

@@ -94,6 +94,28 @@ typedef struct OodMonitor OodMonitor;
 // and as the thread's last error (`ood_last_error`).
 typedef struct OodObserver OodObserver;
 
+// How a monitor bets and alarms. Start from `ood_monitor_config_default()`.
+typedef struct OodMonitorConfig {
+  // An `OodMartingale`.
+  uint32_t martingale;
+  double eps;
+  double jump_rate;
+  // The martingale alarms at 1/delta: under exchangeability, with
+  // probability at most delta over the whole deployment.
+  double delta;
+  uint64_t seed;
+  // false: p-values against the calibration scores and every earlier
+  // score (independent and uniform under exchangeability, as the alarm's
+  // guarantee needs); true: against the calibration scores alone.
+  bool calibration_only;
+  // CUSUM and Shiryaev-Roberts alarm level (no Ville guarantee); 0 for
+  // the default, 10^4.
+  double change_threshold;
+  // Adaptive conformal inference's step size; 0 leaves it off.
+  double aci_gamma;
+  double aci_alpha;
+} OodMonitorConfig;
+
 // How `ood_filter_open` finds plugins and ONNX Runtime, and the risks it
 // accepts. Start from `ood_open_options_default()`. These are the Rust
 // library's `FilterOptions`, field for field.
@@ -128,6 +150,10 @@ typedef struct OodOpenOptions {
   // default (false) it counts as OOD whatever it scores: the model never
   // saw a control there.
   bool score_out_of_bounds;
+  // A monitor the filter owns, or NULL for none: every `ood_filter` call
+  // then feeds it the executed transition, and the decision carries its
+  // update (`OodDecision.monitor`). See `ood_filter_monitor_save`.
+  const struct OodMonitorConfig *monitor;
 } OodOpenOptions;
 
 // A candidate specification; `kind` is an `OodCandidateKind`. For an
@@ -143,6 +169,24 @@ typedef struct OodCandidates {
   size_t k;
   uint64_t seed;
 } OodCandidates;
+
+// What one step did. Step numbers count from 1; 0 means "not yet".
+typedef struct OodMonitorUpdate {
+  uint64_t t;
+  double p_value;
+  // ln M_t (M_t itself may overflow a double).
+  double log_martingale;
+  // The martingale has reached 1/delta; the alarm stays raised until
+  // `ood_monitor_reset`.
+  bool alarm;
+  uint64_t alarm_at;
+  double log_cusum;
+  double log_shiryaev_roberts;
+  uint64_t cusum_alarm_at;
+  uint64_t shiryaev_roberts_alarm_at;
+  // With ACI, the level of the next step; NaN without.
+  double aci_alpha;
+} OodMonitorUpdate;
 
 // One step of the safety filter.
 typedef struct OodDecision {
@@ -166,47 +210,11 @@ typedef struct OodDecision {
   // unscorable transitions); `ood_filter_plugin_panicked` tells whether
   // the plugin instance has panicked.
   size_t n_warnings;
+  // Whether the filter owns a monitor (`OodOpenOptions.monitor`) and
+  // `monitor` holds its update after this step (`ood_filter` only).
+  bool has_monitor;
+  struct OodMonitorUpdate monitor;
 } OodDecision;
-
-// How a monitor bets and alarms. Start from `ood_monitor_config_default()`.
-typedef struct OodMonitorConfig {
-  // An `OodMartingale`.
-  uint32_t martingale;
-  double eps;
-  double jump_rate;
-  // The martingale alarms at 1/delta: under exchangeability, with
-  // probability at most delta over the whole deployment.
-  double delta;
-  uint64_t seed;
-  // false: p-values against the calibration scores and every earlier
-  // score (independent and uniform under exchangeability, as the alarm's
-  // guarantee needs); true: against the calibration scores alone.
-  bool calibration_only;
-  // CUSUM and Shiryaev-Roberts alarm level (no Ville guarantee); 0 for
-  // the default, 10^4.
-  double change_threshold;
-  // Adaptive conformal inference's step size; 0 leaves it off.
-  double aci_gamma;
-  double aci_alpha;
-} OodMonitorConfig;
-
-// What one step did. Step numbers count from 1; 0 means "not yet".
-typedef struct OodMonitorUpdate {
-  uint64_t t;
-  double p_value;
-  // ln M_t (M_t itself may overflow a double).
-  double log_martingale;
-  // The martingale has reached 1/delta; the alarm stays raised until
-  // `ood_monitor_reset`.
-  bool alarm;
-  uint64_t alarm_at;
-  double log_cusum;
-  double log_shiryaev_roberts;
-  uint64_t cusum_alarm_at;
-  uint64_t shiryaev_roberts_alarm_at;
-  // With ACI, the level of the next step; NaN without.
-  double aci_alpha;
-} OodMonitorUpdate;
 
 // One observation array of a step, as the bundle's manifest declares it:
 // `len` elements of `dtype` (an `OodDtype`) at `data`, row-major, of
@@ -255,7 +263,7 @@ const char *ood_status_symbol(int32_t status);
 size_t ood_last_error(char *buf, size_t len);
 
 // The defaults: the plugin search order, ONNX Runtime from its search
-// order, one thread each, no risks accepted.
+// order, one thread each, no risks accepted, no monitor.
 struct OodOpenOptions ood_open_options_default(void);
 
 // Opens the bundle folder and the calibrated detector folder, checks that
@@ -582,6 +590,37 @@ enum OodStatus ood_monitor_restore(const struct OodFilter *filter,
 // `monitor` is NULL or a live handle; `buf` is NULL or holds `len`
 // writable bytes.
 size_t ood_monitor_last_error(const struct OodMonitor *monitor, char *buf, size_t len);
+
+// The state of the filter's own monitor (`OodOpenOptions.monitor`) as
+// JSON, as `ood_monitor_save` writes a monitor's; `USAGE` when the filter
+// owns none.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle; `buf` is NULL or holds `cap`
+// writable bytes; `len` is NULL or writable.
+enum OodStatus ood_filter_monitor_save(const struct OodFilter *filter,
+                                       char *buf,
+                                       size_t cap,
+                                       size_t *len);
+
+// Restores the filter's own monitor from JSON `ood_filter_monitor_save`
+// wrote (`json_len` bytes), after a reboot.
+//
+// # Safety
+//
+// `filter` is NULL or a live handle; `json` is NULL or holds `json_len`
+// readable bytes.
+enum OodStatus ood_filter_monitor_restore(const struct OodFilter *filter,
+                                          const char *json,
+                                          size_t json_len);
+
+// Starts the filter's own monitor over (nothing without one).
+//
+// # Safety
+//
+// `filter` is NULL or a live handle.
+enum OodStatus ood_filter_monitor_reset(const struct OodFilter *filter);
 
 // A new observer on `filter`, at the start of an episode. Free it with
 // `ood_observer_free` before the filter.

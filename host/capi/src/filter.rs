@@ -63,10 +63,14 @@ pub struct OodOpenOptions {
     /// default (false) it counts as OOD whatever it scores: the model never
     /// saw a control there.
     pub score_out_of_bounds: bool,
+    /// A monitor the filter owns, or NULL for none: every `ood_filter` call
+    /// then feeds it the executed transition, and the decision carries its
+    /// update (`OodDecision.monitor`). See `ood_filter_monitor_save`.
+    pub monitor: *const crate::monitor::OodMonitorConfig,
 }
 
 /// The defaults: the plugin search order, ONNX Runtime from its search
-/// order, one thread each, no risks accepted.
+/// order, one thread each, no risks accepted, no monitor.
 #[no_mangle]
 pub extern "C" fn ood_open_options_default() -> OodOpenOptions {
     OodOpenOptions {
@@ -78,6 +82,7 @@ pub extern "C" fn ood_open_options_default() -> OodOpenOptions {
         allow_unbound_detector: false,
         allow_infinite_threshold: false,
         score_out_of_bounds: false,
+        monitor: std::ptr::null(),
     }
 }
 
@@ -116,6 +121,11 @@ unsafe fn filter_options(o: &OodOpenOptions) -> Result<FilterOptions, Fail> {
         } else {
             OutOfBounds::Reject
         });
+    // SAFETY: the caller promises NULL or a valid `OodMonitorConfig`.
+    let options = match unsafe { o.monitor.as_ref() } {
+        Some(c) => options.monitor(crate::monitor::config(c)?),
+        None => options,
+    };
     let installed = || {
         std::env::var_os(oodtool_onnx::runtime::ORT_ENV)
             .filter(|v| !v.is_empty())
@@ -572,6 +582,10 @@ pub struct OodDecision {
     /// unscorable transitions); `ood_filter_plugin_panicked` tells whether
     /// the plugin instance has panicked.
     pub n_warnings: usize,
+    /// Whether the filter owns a monitor (`OodOpenOptions.monitor`) and
+    /// `monitor` holds its update after this step (`ood_filter` only).
+    pub has_monitor: bool,
+    pub monitor: crate::monitor::OodMonitorUpdate,
 }
 
 impl From<&Decision> for OodDecision {
@@ -591,6 +605,8 @@ impl From<&Decision> for OodDecision {
             needs_fallback: d.needs_fallback(),
             n_candidates: d.candidate_scores.len(),
             n_warnings: d.warnings.len(),
+            has_monitor: d.monitor.is_some(),
+            monitor: d.monitor.map(Into::into).unwrap_or_default(),
         }
     }
 }

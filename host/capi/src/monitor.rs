@@ -104,7 +104,7 @@ impl From<MonitorUpdate> for OodMonitorUpdate {
     }
 }
 
-fn config(c: &OodMonitorConfig) -> Result<MonitorConfig, Fail> {
+pub(crate) fn config(c: &OodMonitorConfig) -> Result<MonitorConfig, Fail> {
     const MIXTURE: u32 = OodMartingale::Mixture as u32;
     const JUMPER: u32 = OodMartingale::Jumper as u32;
     const POWER: u32 = OodMartingale::Power as u32;
@@ -331,6 +331,24 @@ pub unsafe extern "C" fn ood_monitor_reset(monitor: *mut OodMonitor) -> OodStatu
     )
 }
 
+/// Sets `*len` to the JSON's length and copies it, NUL-terminated, into
+/// `buf` when `cap` holds it and the NUL (else `BUFFER_TOO_SMALL`).
+///
+/// # Safety
+///
+/// `buf` is NULL or holds `cap` writable bytes; `len` is NULL or writable.
+unsafe fn json_out(json: &str, buf: *mut c_char, cap: usize, len: *mut usize) -> Result<(), Fail> {
+    // SAFETY: the caller promises `len` NULL (refused) or writable.
+    unsafe { put(len, json.len(), "len")? };
+    if buf.is_null() || cap <= json.len() {
+        return Err(Fail::buffer("buf", json.len() + 1, cap));
+    }
+    // SAFETY: `buf` is non-NULL with `cap > json.len()` writable bytes
+    // (checked above, the caller's promise).
+    unsafe { write_message(json, buf, cap) };
+    Ok(())
+}
+
 /// The monitor's whole state as JSON, to save across a reboot: up to `cap`
 /// bytes with a NUL go to `buf`, and `*len` is set to the JSON's length
 /// without the NUL (call with `cap` 0 to size the buffer:
@@ -354,16 +372,8 @@ pub unsafe extern "C" fn ood_monitor_save(
     guard(
         |_| {},
         || {
-            let json = h.monitor.state().to_json();
-            // SAFETY: the caller promises `len` NULL (refused) or writable.
-            unsafe { put(len, json.len(), "len")? };
-            if buf.is_null() || cap <= json.len() {
-                return Err(Fail::buffer("buf", json.len() + 1, cap));
-            }
-            // SAFETY: `buf` is non-NULL with `cap > json.len()` writable
-            // bytes (checked above, the caller's promise).
-            unsafe { write_message(&json, buf, cap) };
-            Ok(())
+            // SAFETY: forwarded from the caller's promise.
+            unsafe { json_out(&h.monitor.state().to_json(), buf, cap, len) }
         },
     )
 }
@@ -423,4 +433,74 @@ pub unsafe extern "C" fn ood_monitor_last_error(
             None => write_message("the monitor handle is NULL", buf, len),
         }
     }
+}
+
+/// The state of the filter's own monitor (`OodOpenOptions.monitor`) as
+/// JSON, as `ood_monitor_save` writes a monitor's; `USAGE` when the filter
+/// owns none.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle; `buf` is NULL or holds `cap`
+/// writable bytes; `len` is NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_monitor_save(
+    filter: *const OodFilter,
+    buf: *mut c_char,
+    cap: usize,
+    len: *mut usize,
+) -> OodStatus {
+    let call = |h: &OodFilter| {
+        let Some(state) = h.filter.own_monitor_state() else {
+            return Err(Fail::new(
+                OodStatus::Usage,
+                "the filter owns no monitor (OodOpenOptions.monitor was NULL)",
+            ));
+        };
+        // SAFETY: forwarded from the caller's promise.
+        unsafe { json_out(&state.to_json(), buf, cap, len) }
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { crate::filter::with_filter(filter, call) }
+}
+
+/// Restores the filter's own monitor from JSON `ood_filter_monitor_save`
+/// wrote (`json_len` bytes), after a reboot.
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle; `json` is NULL or holds `json_len`
+/// readable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_monitor_restore(
+    filter: *const OodFilter,
+    json: *const c_char,
+    json_len: usize,
+) -> OodStatus {
+    let call = |h: &OodFilter| {
+        // SAFETY: the caller promises `json_len` readable bytes.
+        let bytes = unsafe { slice(json.cast::<u8>(), json_len, "json")? };
+        let text = std::str::from_utf8(bytes)
+            .map_err(|_| Fail::new(OodStatus::Usage, "`json` is not UTF-8"))?;
+        h.filter
+            .restore_own_monitor(MonitorState::from_json(text)?)
+            .map_err(Fail::from)
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { crate::filter::with_filter(filter, call) }
+}
+
+/// Starts the filter's own monitor over (nothing without one).
+///
+/// # Safety
+///
+/// `filter` is NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn ood_filter_monitor_reset(filter: *const OodFilter) -> OodStatus {
+    let call = |h: &OodFilter| {
+        h.filter.reset_own_monitor();
+        Ok(())
+    };
+    // SAFETY: the caller promises NULL or a live handle.
+    unsafe { crate::filter::with_filter(filter, call) }
 }

@@ -259,12 +259,20 @@ struct Decision {
     all_ood: bool,
     needs_fallback: bool,
     warnings: Vec<String>,
+    /// The filter's own monitor after this step (`Filter.open(monitor=...)`),
+    /// as `Monitor.update` returns it; None without one.
+    monitor: Option<Py<PyDict>>,
 }
 
 impl Decision {
     fn new(py: Python<'_>, d: f::Decision, du: usize) -> PyResult<Decision> {
         let needs_fallback = d.needs_fallback();
+        let monitor = d
+            .monitor
+            .map(|u| monitor::update_dict(py, &u).map(Bound::unbind))
+            .transpose()?;
         Ok(Decision {
+            monitor,
             control: PyArray1::from_vec(py, d.control).unbind(),
             chosen: match d.choice {
                 Choice::Reference => None,
@@ -411,7 +419,7 @@ impl Filter {
     #[staticmethod]
     #[pyo3(signature = (bundle, detector, *, plugin_dirs = None, onnx_threads = 1, surrogate_threads = 1,
                         allow_unbound_detector = false, allow_infinite_threshold = false,
-                        out_of_bounds = "reject"))]
+                        out_of_bounds = "reject", monitor = None))]
     #[allow(clippy::too_many_arguments)]
     fn open(
         py: Python<'_>,
@@ -423,8 +431,9 @@ impl Filter {
         allow_unbound_detector: bool,
         allow_infinite_threshold: bool,
         out_of_bounds: &str,
+        monitor: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Filter> {
-        let o = options(
+        let mut o = options(
             plugin_dirs,
             onnx_threads,
             surrogate_threads,
@@ -432,6 +441,9 @@ impl Filter {
             allow_infinite_threshold,
             out_of_bounds,
         )?;
+        if let Some(d) = monitor {
+            o = o.monitor(monitor::config_from_dict(d)?);
+        }
         let inner = py
             .allow_threads(|| f::Filter::open(&bundle, &detector, &o))
             .map_err(err)?;
@@ -540,6 +552,22 @@ impl Filter {
     #[getter]
     fn notes(&self) -> Vec<String> {
         self.inner.notes().iter().map(ToString::to_string).collect()
+    }
+
+    /// The state of the filter's own monitor as JSON (None without one).
+    fn monitor_state(&self) -> Option<String> {
+        self.inner.own_monitor_state().map(|s| s.to_json())
+    }
+
+    /// Restores the filter's own monitor from `monitor_state()`'s JSON.
+    fn restore_monitor(&self, state: &str) -> PyResult<()> {
+        let state = oodtool::monitor::MonitorState::from_json(state).map_err(err)?;
+        self.inner.restore_own_monitor(state).map_err(err)
+    }
+
+    /// Starts the filter's own monitor over.
+    fn reset_monitor(&self) {
+        self.inner.reset_own_monitor();
     }
 
     /// The threshold tau at a calibrated alpha.

@@ -18,7 +18,99 @@ pub struct Monitor {
     inner: m::Monitor,
 }
 
-fn update_dict<'py>(py: Python<'py>, u: &MonitorUpdate) -> PyResult<Bound<'py, PyDict>> {
+/// A monitor's configuration from the keyword arguments of `Monitor`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn config(
+    martingale: &str,
+    eps: f64,
+    jump_rate: f64,
+    delta: f64,
+    seed: u64,
+    reference: &str,
+    change_threshold: Option<f64>,
+    aci: Option<(f64, f64)>,
+) -> PyResult<MonitorConfig> {
+    let martingale = match martingale {
+        "mixture" => Kind::Mixture,
+        "jumper" => Kind::Jumper { rate: jump_rate },
+        "power" => Kind::Power { eps },
+        other => {
+            return Err(usage(format!(
+                "martingale={other:?}: \"mixture\", \"jumper\" or \"power\""
+            )))
+        }
+    };
+    let reference = match reference {
+        "online" => Reference::Online,
+        "calibration" => Reference::Calibration,
+        other => {
+            return Err(usage(format!(
+                "reference={other:?}: \"online\" or \"calibration\""
+            )))
+        }
+    };
+    let config = MonitorConfig {
+        martingale,
+        delta,
+        seed,
+        reference,
+        change_threshold,
+        aci,
+    };
+    config.check().map_err(err)?;
+    Ok(config)
+}
+
+/// The same from a dict of those arguments (`Filter.open(monitor=...)`).
+pub(crate) fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<MonitorConfig> {
+    const KEYS: [&str; 9] = [
+        "martingale",
+        "eps",
+        "jump_rate",
+        "delta",
+        "seed",
+        "reference",
+        "change_threshold",
+        "aci_gamma",
+        "aci_alpha",
+    ];
+    for key in d.keys() {
+        let k: String = key.extract()?;
+        if !KEYS.contains(&k.as_str()) {
+            return Err(usage(format!(
+                "monitor: unknown key `{k}`; the keys are {}",
+                KEYS.join(", ")
+            )));
+        }
+    }
+    fn get<'py, T: pyo3::FromPyObject<'py>>(
+        d: &Bound<'py, PyDict>,
+        k: &str,
+        default: T,
+    ) -> PyResult<T> {
+        match d.get_item(k)? {
+            Some(v) if !v.is_none() => v.extract(),
+            _ => Ok(default),
+        }
+    }
+    let martingale: String = get(d, "martingale", "mixture".to_owned())?;
+    let reference: String = get(d, "reference", "online".to_owned())?;
+    let aci_gamma: Option<f64> = get(d, "aci_gamma", None)?;
+    config(
+        &martingale,
+        get(d, "eps", 0.5)?,
+        get(d, "jump_rate", m::martingale::JUMPER_RATE)?,
+        get(d, "delta", 0.01)?,
+        get(d, "seed", 0u64)?,
+        &reference,
+        get(d, "change_threshold", None)?,
+        aci_gamma
+            .map(|g| Ok::<_, PyErr>((get(d, "aci_alpha", 0.1)?, g)))
+            .transpose()?,
+    )
+}
+
+pub(crate) fn update_dict<'py>(py: Python<'py>, u: &MonitorUpdate) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("t", u.t)?;
     d.set_item("p_value", u.p_value)?;
@@ -64,33 +156,16 @@ impl Monitor {
         aci_alpha: f64,
         calibration: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Monitor> {
-        let martingale = match martingale {
-            "mixture" => Kind::Mixture,
-            "jumper" => Kind::Jumper { rate: jump_rate },
-            "power" => Kind::Power { eps },
-            other => {
-                return Err(usage(format!(
-                    "martingale={other:?}: \"mixture\", \"jumper\" or \"power\""
-                )))
-            }
-        };
-        let reference = match reference {
-            "online" => Reference::Online,
-            "calibration" => Reference::Calibration,
-            other => {
-                return Err(usage(format!(
-                    "reference={other:?}: \"online\" or \"calibration\""
-                )))
-            }
-        };
-        let config = MonitorConfig {
+        let config = config(
             martingale,
+            eps,
+            jump_rate,
             delta,
             seed,
             reference,
             change_threshold,
-            aci: aci_gamma.map(|g| (aci_alpha, g)),
-        };
+            aci_gamma.map(|g| (aci_alpha, g)),
+        )?;
         let inner = match calibration {
             None => filter.inner.monitor(config),
             Some(c) => {

@@ -70,3 +70,25 @@ def test_bad_arguments_are_refused(filt):
         oodtool.Monitor.restore(filt, "{}")
     # An unscorable transition ranks above every calibration score.
     assert m.update(float("nan"))["p_value"] < 0.05
+
+
+def test_a_filter_that_owns_a_monitor_reports_it_in_every_decision():
+    f = oodtool.Filter.open(BUNDLE, DETECTOR, monitor={"delta": 0.01, "seed": 0})
+    zs, us = states(f)
+    for z, u in zip(zs, us):
+        d = f.filter(z, u, oodtool.Uniform(8, seed=0), 0.1)
+        assert d.monitor is not None and not d.monitor["alarm"]
+    for t in range(60):
+        d = f.filter(zs[0] + 5.0, us[0], oodtool.Uniform(8, seed=t), 0.1)
+    assert d.monitor["alarm"] and d.monitor["t"] == len(zs) + 60
+    saved = f.monitor_state()
+    f.reset_monitor()
+    assert f.filter(zs[0], us[0], oodtool.Uniform(8), 0.1).monitor["t"] == 1
+    f.restore_monitor(saved)
+    assert f.filter(zs[0], us[0], oodtool.Uniform(8), 0.1).monitor["t"] == len(zs) + 61
+    plain = oodtool.Filter.open(BUNDLE, DETECTOR)
+    assert plain.filter(zs[0], us[0], oodtool.Uniform(8), 0.1).monitor is None and plain.monitor_state() is None
+    with pytest.raises(oodtool.UsageError, match="unknown key"):
+        oodtool.Filter.open(BUNDLE, DETECTOR, monitor={"alpha": 0.1})
+    with pytest.raises(oodtool.UsageError, match="owns no monitor"):
+        plain.restore_monitor(saved)
