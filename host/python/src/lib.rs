@@ -41,11 +41,45 @@ create_exception!(
     "The alpha was not calibrated for this detector."
 );
 
+create_exception!(
+    _oodtool,
+    InputFileError,
+    UsageError,
+    "A file that is not what it claims or cannot be read (a bundle, a detector, a state); the message names it."
+);
+create_exception!(
+    _oodtool,
+    PluginNotFound,
+    UsageError,
+    "No usable plugin of the detector's name where the filter looked."
+);
+create_exception!(
+    _oodtool,
+    PluginFailure,
+    OodError,
+    "A plugin failed inside (an error or a panic it returned)."
+);
+create_exception!(
+    _oodtool,
+    RuntimeUnavailable,
+    OodError,
+    "ONNX Runtime is missing, of the wrong version, or failed to start."
+);
+
+/// Each kind of failure its own class: bad input (UsageError and below) or
+/// a failure inside (OodError and below).
 fn err(e: oodtool::Error) -> PyErr {
+    use oodtool::Error as E;
+    let m = e.to_string();
     match &e {
-        oodtool::Error::AlphaNotCalibrated { .. } => AlphaNotCalibrated::new_err(e.to_string()),
-        e if e.is_user_error() => UsageError::new_err(e.to_string()),
-        _ => OodError::new_err(e.to_string()),
+        E::AlphaNotCalibrated { .. } => AlphaNotCalibrated::new_err(m),
+        E::PluginNotFound { .. } => PluginNotFound::new_err(m),
+        E::Input { .. } => InputFileError::new_err(m),
+        E::Io { .. } if e.is_user_error() => InputFileError::new_err(m),
+        E::Plugin { .. } if !e.is_user_error() => PluginFailure::new_err(m),
+        E::Runtime(_) => RuntimeUnavailable::new_err(m),
+        _ if e.is_user_error() => UsageError::new_err(m),
+        _ => OodError::new_err(m),
     }
 }
 
@@ -852,6 +886,13 @@ fn _oodtool(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add(
         "AlphaNotCalibrated",
         m.py().get_type::<AlphaNotCalibrated>(),
+    )?;
+    m.add("InputFileError", m.py().get_type::<InputFileError>())?;
+    m.add("PluginNotFound", m.py().get_type::<PluginNotFound>())?;
+    m.add("PluginFailure", m.py().get_type::<PluginFailure>())?;
+    m.add(
+        "RuntimeUnavailable",
+        m.py().get_type::<RuntimeUnavailable>(),
     )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("MAX_CANDIDATES", f::MAX_CANDIDATES)?;

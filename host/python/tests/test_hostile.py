@@ -190,3 +190,20 @@ def test_a_grid_over_the_bounds_is_a_candidate_set(filt, state):
         filt.filter(z, U, oodtool.Grid(1000), 0.1)
     with pytest.raises(oodtool.UsageError, match="between 1 and"):
         oodtool.Grid(0)
+
+
+def test_each_kind_of_failure_has_its_own_exception_class(tmp_path):
+    with pytest.raises(oodtool.InputFileError, match="no-such-bundle") as e:
+        oodtool.Filter.open(tmp_path / "no-such-bundle", DETECTOR)
+    assert isinstance(e.value, oodtool.UsageError)
+    with pytest.raises(oodtool.PluginNotFound, match="knn") as e:
+        oodtool.Filter.open(BUNDLE, DETECTOR, plugin_dirs=[tmp_path])
+    assert isinstance(e.value, oodtool.UsageError)
+    broken = tmp_path / "detector"
+    broken.mkdir()
+    (broken / "detector.json").write_text("{not json")
+    with pytest.raises(oodtool.InputFileError, match="detector.json"):
+        oodtool.Filter.open(BUNDLE, broken)
+    assert issubclass(oodtool.PluginFailure, oodtool.OodError)
+    assert issubclass(oodtool.RuntimeUnavailable, oodtool.OodError)
+    assert not issubclass(oodtool.PluginFailure, oodtool.UsageError)

@@ -23,6 +23,18 @@ class UsageError(OodError):
 class AlphaNotCalibrated(UsageError):
     """The alpha was not calibrated for this detector."""
 
+class InputFileError(UsageError):
+    """A file that is not what it claims or cannot be read; the message names it."""
+
+class PluginNotFound(UsageError):
+    """No usable plugin of the detector's name where the filter looked."""
+
+class PluginFailure(OodError):
+    """A plugin failed inside (an error or a panic it returned)."""
+
+class RuntimeUnavailable(OodError):
+    """ONNX Runtime is missing, of the wrong version, or failed to start."""
+
 class Uniform:
     """`k` candidates uniform within the bundle's bounds, drawn from (seed, state index)."""
 
