@@ -639,6 +639,46 @@ pub unsafe extern "C" fn ood_filter(
     candidate_scores: *mut f32,
     scores_cap: usize,
 ) -> OodStatus {
+    let decide = |f: &Filter, z: &[f32], u: &[f32], c: &Candidates<'_>| {
+        Ok(f.filter(z, u, c, alpha(alpha_level)?)?)
+    };
+    // SAFETY: forwarded from the caller's promise.
+    unsafe {
+        one_state(
+            filter,
+            (z, z_len, u_ref, u_len, candidates_spec),
+            (
+                decision,
+                control_out,
+                control_len,
+                candidate_scores,
+                scores_cap,
+            ),
+            decide,
+        )
+    }
+}
+
+/// The inputs of a one-state verb: z, its length, u_ref, its length, the
+/// candidate specification.
+type OneStateIn = (*const f32, usize, *const f32, usize, *const OodCandidates);
+/// Its outputs: the decision, the control and its length, the candidate
+/// scores and their capacity.
+type OneStateOut = (*mut OodDecision, *mut f32, usize, *mut f32, usize);
+
+/// Reads a one-state verb's inputs, runs `decide`, and writes the decision,
+/// the control and the candidates' scores: `ood_filter` and
+/// `ood_filter_ahead` differ only in `decide`.
+///
+/// # Safety
+///
+/// As `ood_filter`.
+unsafe fn one_state(
+    filter: *const OodFilter,
+    (z, z_len, u_ref, u_len, candidates_spec): OneStateIn,
+    (decision, control_out, control_len, candidate_scores, scores_cap): OneStateOut,
+    decide: impl FnOnce(&Filter, &[f32], &[f32], &Candidates<'_>) -> Result<Decision, Fail>,
+) -> OodStatus {
     let call = |h: &OodFilter| {
         let du = h.filter.info().du;
         // SAFETY: the caller promises `z_len` floats at a non-NULL `z`.
@@ -647,7 +687,7 @@ pub unsafe extern "C" fn ood_filter(
         let u_ref = unsafe { slice(u_ref, u_len, "u_ref")? };
         // SAFETY: the caller promises a valid `OodCandidates` or NULL.
         let cands = unsafe { candidates(candidates_spec, du)? };
-        let d = h.filter.filter(z, u_ref, &cands, alpha(alpha_level)?)?;
+        let d = decide(&h.filter, z, u_ref, &cands)?;
         // The decision first: it says how many candidate scores there are.
         // SAFETY: the caller promises a writable `OodDecision` at a
         // non-NULL `decision`.
@@ -706,8 +746,7 @@ pub unsafe extern "C" fn ood_filter_ahead(
     candidate_scores: *mut f32,
     scores_cap: usize,
 ) -> OodStatus {
-    let call = |h: &OodFilter| {
-        let du = h.filter.info().du;
+    let decide = |f: &Filter, z: &[f32], u: &[f32], c: &Candidates<'_>| {
         let rollout = match rollout {
             0 => Rollout::Held,
             1 => Rollout::LeastOod,
@@ -719,34 +758,23 @@ pub unsafe extern "C" fn ood_filter_ahead(
             }
         };
         let lookahead = Lookahead::new(horizon, rollout)?;
-        // SAFETY: the caller promises `z_len` floats at a non-NULL `z`.
-        let z = unsafe { slice(z, z_len, "z")? };
-        // SAFETY: the caller promises `u_len` floats at a non-NULL `u_ref`.
-        let u_ref = unsafe { slice(u_ref, u_len, "u_ref")? };
-        // SAFETY: the caller promises a valid `OodCandidates` or NULL.
-        let cands = unsafe { candidates(candidates_spec, du)? };
-        let d = h
-            .filter
-            .filter_ahead(z, u_ref, &cands, alpha(alpha_level)?, lookahead)?;
-        // SAFETY: the caller promises a writable `OodDecision` at a
-        // non-NULL `decision`.
-        unsafe { put(decision, OodDecision::from(&d), "decision")? };
-        // SAFETY: `control_len` writable floats at a non-NULL `control_out`.
-        unsafe { copy_out(&d.control, control_out, control_len, "control_out", false)? };
-        // SAFETY: `scores_cap` writable floats at a non-NULL
-        // `candidate_scores`.
-        unsafe {
-            copy_out(
-                &d.candidate_scores,
+        Ok(f.filter_ahead(z, u, c, alpha(alpha_level)?, lookahead)?)
+    };
+    // SAFETY: forwarded from the caller's promise.
+    unsafe {
+        one_state(
+            filter,
+            (z, z_len, u_ref, u_len, candidates_spec),
+            (
+                decision,
+                control_out,
+                control_len,
                 candidate_scores,
                 scores_cap,
-                "candidate_scores",
-                true,
-            )
-        }
-    };
-    // SAFETY: the caller promises NULL or a live handle.
-    unsafe { with_filter(filter, call) }
+            ),
+            decide,
+        )
+    }
 }
 
 /// The filter over `n_states` states at once: `z` [n_states, Dz], `u_ref`
